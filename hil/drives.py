@@ -1,0 +1,28 @@
+"""Which firmware and which plant a scenario names: the one place that knows both.
+
+Firmware packages register themselves here by name (`FIRMWARES`); the scenario loader
+validates a scenario's `[firmware]` table against `firmware_for(name).defaults`.
+"""
+from __future__ import annotations
+
+import importlib
+
+from firmware.program import Firmware
+
+# firmware name -> module that defines FIRMWARE (a firmware.program.Firmware)
+_FIRMWARE_MODULES = {
+    "srm-pi2d": "firmware.srm",
+    "synrm-liu": "firmware.synrm",
+}
+
+
+def firmware_names() -> list[str]:
+    return sorted(_FIRMWARE_MODULES)
+
+
+def firmware_for(name: str) -> Firmware:
+    """The Firmware called `name`; ValueError naming the known ones otherwise."""
+    if name not in _FIRMWARE_MODULES:
+        raise ValueError(f"firmware.name: unknown firmware {name!r} (known: {', '.join(firmware_names())})")
+    module = importlib.import_module(_FIRMWARE_MODULES[name])
+    return module.FIRMWARE
