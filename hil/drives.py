@@ -13,6 +13,7 @@ from firmware.program import Firmware
 _FIRMWARE_MODULES = {
     "srm-pi2d": "firmware.srm",
     "synrm-liu": "firmware.synrm",
+    "synrm-liu-fixed": "firmware.synrm.fixed_firmware",
 }
 
 

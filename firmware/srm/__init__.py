@@ -1,0 +1,71 @@
+"""SRM drive firmware "srm-pi2d": speed-sensorless PI2D control (Loria, Espinosa-Perez,
+Chumacero) as float32 firmware, a 10 kHz current ISR and a 1 kHz speed ISR.
+
+Where it sits: `hil.drives` maps the firmware name "srm-pi2d" to this package's `FIRMWARE`;
+the harness (bus nodes or the in-process runner) fills `inputs` from PlantSample and
+DriveCommand frames, calls `tick` once per 100 us tick and turns `outputs` into
+GateCommand and DriveStatus frames.
+
+    memory.py   state and params records, their constructors, the [firmware] defaults
+    sharing.py  inductance model and torque-sharing functions (float32 helpers)
+    current.py  10 kHz ISR: reference currents and the stator tracking controller (20)
+    speed.py    1 kHz ISR: the PI2D law (12) from encoder counts only
+
+docs/srm-drive.md gives the gains, the discretisation and the results.
+"""
+from numba import njit
+
+from firmware.program import Firmware
+from firmware.scheduler import due, monotonic_ns, record_call
+from firmware.srm.current import current_isr
+from firmware.srm.memory import (
+    DEFAULTS, PARAMS_DTYPE, PROBE_NAMES, STATE_DTYPE, make_params, make_state,
+)
+from firmware.srm.speed import speed_isr
+
+SPEED_DIVISOR = 10  # current ticks per speed ISR call (10 kHz / 1 kHz)
+
+
+@njit(cache=True, nogil=True)
+def tick(inputs, state, params, outputs, counters, timing, probe):
+    """One 100 us tick: the current ISR, then the speed ISR on every 10th tick."""
+    k = inputs[0].tick
+    t0 = monotonic_ns()
+    current_isr(inputs, state, params, outputs)
+    t1 = monotonic_ns()
+    record_call(timing, 0, t1 - t0, k)
+    if due(counters, 1, SPEED_DIVISOR):
+        t0 = monotonic_ns()
+        speed_isr(inputs, state, params, outputs)
+        t1 = monotonic_ns()
+        record_call(timing, 1, t1 - t0, k)
+    s = state[0]
+    probe[0] = s.w_ref
+    probe[1] = s.w_est
+    probe[2] = s.e_theta
+    probe[3] = s.vartheta
+    probe[4] = s.nu
+    probe[5] = s.t_d
+    probe[6] = s.td_sign
+    for j in range(3):
+        probe[7 + j] = s.i_ref[j]
+        probe[10 + j] = s.u_ref[j]
+        probe[13 + j] = s.u_out[j]
+
+
+FIRMWARE = Firmware(
+    name="srm-pi2d",
+    isrs=(current_isr.isr_spec, speed_isr.isr_spec),
+    divisors=(1, SPEED_DIVISOR),
+    state_dtype=STATE_DTYPE,
+    params_dtype=PARAMS_DTYPE,
+    make_params=make_params,
+    make_state=make_state,
+    tick=tick,
+    defaults=dict(DEFAULTS),
+    probe_names=PROBE_NAMES,
+    description="SRM speed-sensorless PI2D: 10 kHz torque sharing + tracking, 1 kHz PI2D",
+    motor_kind="srm",
+)
+
+__all__ = ["FIRMWARE", "tick", "current_isr", "speed_isr", "make_params", "make_state"]

@@ -1,0 +1,744 @@
+"""The "local bus": a python-can interface with the semantics of a SocketCAN vcan domain.
+
+Part of the harness's bus layer (`hil/bus/`). Where the kernel has no AF_CAN (containers,
+CI, macOS) the plant node, the firmware node and any python-can tool (candump-like
+loggers, `python -m can.viewer`...) meet here instead of on `vcan0`. It is registered as
+python-can's ``hil_local`` interface (entry point in pyproject.toml), so any python-can
+program opens it with::
+
+    bus = can.Bus(interface="hil_local", channel="NAME")
+
+Semantics (those of a vcan broadcast domain, for the processes of one user on one host):
+
+- every node on channel NAME receives every frame any other node sends on NAME, its own
+  only with ``receive_own_messages=True`` (then with ``is_rx=False``);
+- in order, none lost: every receiver gets each sender's frames in the order they were
+  sent. With ``total_order=True`` (give it to every node of the channel) the senders'
+  fan-outs are serialised by the channel lock, as the wire serialises frames, so every
+  receiver sees the same single order; the cost: a node that answers a frame at once
+  often finds the lock still held by its sender (ping-pong round trip measured 11.7 us
+  against 10.8 us lock-free), and flock is not fair, so a sender that floods without
+  pause can keep the others waiting. Without it, a third node may see two causally
+  related frames of two senders swapped if the first sender is preempted in the middle
+  of its fan-out.
+- classic and CAN FD frames (up to 64 bytes, BRS and ESI flags), standard and extended
+  IDs, remote and error frames are carried bit-exactly; a node opened with ``fd=False``
+  neither sends nor receives FD frames (as a SocketCAN socket without CAN_RAW_FD_FRAMES);
+- ``send(msg, timeout)`` blocks while a receiver's queue is full (backpressure, never
+  loss) and raises ``can.CanOperationError`` when ``timeout`` expires (None: wait for
+  ever). While it waits it keeps draining its own receive queue into memory (up to
+  ``max_backlog`` frames), so two nodes that flood each other cannot deadlock. On a
+  timeout the frame may already have reached some of the other nodes (so a retry may
+  deliver it twice to those).
+- ``recv`` polls for ``busy_poll`` seconds (default 50 us) before it sleeps in the kernel:
+  on a virtual machine waking a sleeping vCPU costs tens of microseconds per frame, which
+  would dominate a lock-step exchange. ``busy_poll=0`` never spins.
+- a sender blocked on a node of its own process moves that node's waiting frames into
+  the node's memory backlog, so one thread may play several nodes without reading
+  between sends (up to ``max_backlog`` frames per node, default 250,000).
+- join: a node receives exactly the frames whose send starts after its constructor has
+  returned. Leave: ``shutdown()`` (or process death) removes the node.
+
+Mechanism: a per-user directory that only the user can enter (mode 0700; we refuse one
+that is owned by someone else or open to others), one subdirectory per channel, in it one
+Unix-domain datagram socket per node, ``<pid>-<token>.sock``, plus ``.lock`` (flock: the
+channel lock) and ``.generation`` (a u64, mmap-shared, bumped under the lock whenever a
+node joins or leaves; every membership change happens under the lock). A sender reads the
+generation (a memory read), re-scans the directory only if it has changed (no per-frame
+directory scan), and sends the datagram to every other node through a socket connected
+to it (holding the lock meanwhile only with ``total_order``). Linux blocks a datagram
+sender while the receiver's queue is full (net.unix.max_dgram_qlen); we wait on
+poll(POLLOUT) of the connected socket. A peer whose process has died gives ECONNREFUSED:
+its socket file is removed (also when found during a re-scan).
+
+Datagram: a 16-byte header (magic "HC", version, 0, sender token u32, timestamp f64 [s],
+the sender's time.time()) then SocketCAN's 72-byte ``struct canfd_frame``
+(can_id u32 with CAN_EFF_FLAG/CAN_RTR_FLAG/CAN_ERR_FLAG, len u8, flags u8 with
+CANFD_BRS/CANFD_ESI/CANFD_FDF, 2 reserved, data[64]), all little-endian (SocketCAN's own
+layout on x86 and little-endian ARM).
+
+Directory: ``base_dir`` argument, else $HIL_CAN_DIR, else $XDG_RUNTIME_DIR/hil-can, else
+/tmp/hil-can-<uid>.
+"""
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import mmap
+import os
+import re
+import secrets
+import select
+import socket
+import stat
+import struct
+import threading
+import time
+import weakref
+from collections import deque
+from typing import Any, Optional
+
+import can
+from can import BusABC, CanOperationError, Message
+from can.bus import CanProtocol
+
+# SocketCAN constants (linux/can.h)
+CAN_EFF_FLAG = 0x80000000  # extended frame format
+CAN_RTR_FLAG = 0x40000000  # remote transmission request
+CAN_ERR_FLAG = 0x20000000  # error frame
+CAN_EFF_MASK = 0x1FFFFFFF
+CAN_SFF_MASK = 0x000007FF
+CANFD_BRS = 0x01  # bit rate switch
+CANFD_ESI = 0x02  # error state indicator
+CANFD_FDF = 0x04  # this is an FD frame
+CANFD_MAX_DLEN = 64
+CAN_MAX_DLEN = 8
+
+MAGIC = b"HC"
+VERSION = 1
+# header: magic 2s, version u8, reserved u8, sender token u32, timestamp f64 [s];
+# canfd_frame: can_id u32, len u8, flags u8, res0 u8, res1 u8, data 64s
+DATAGRAM = struct.Struct("<2sBBId" "IBBBB64s")
+DATAGRAM_SIZE = DATAGRAM.size  # 88 bytes
+HEAD = struct.Struct("<2sBBIdIBBBB")  # everything before canfd_frame.data
+HEADER_SIZE = 16
+DATA_OFFSET = HEADER_SIZE + 8  # start of canfd_frame.data
+assert DATAGRAM_SIZE == HEADER_SIZE + 72
+
+SOCKET_SUFFIX = ".sock"
+LOCK_NAME = ".lock"
+GENERATION_NAME = ".generation"
+SUN_PATH_MAX = 107  # sizeof(sun_path) - 1 on Linux
+CHANNEL_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,47}")  # short: sun_path holds 107 bytes
+# Frames a blocked sender may hold in memory from its own queue before it stops draining
+# (then backpressure propagates to whoever sends to it).
+MAX_BACKLOG = 250_000
+# [s] recv() polls this long before it sleeps in the kernel. On a virtual machine a
+# sleeping vCPU takes tens of microseconds to wake (measured here: 68 us ping-pong round
+# trip without it, 4 us with it, raw sockets), so a lock-step partner that answers
+# within this window is caught while we are still awake.
+DEFAULT_BUSY_POLL = 50e-6
+
+# This process's open nodes by socket file name: a sender blocked on a full queue of a
+# node of its own process drains that queue itself (one thread may play several nodes).
+_NODES_OF_THIS_PROCESS: "weakref.WeakValueDictionary[str, LocalBus]" = weakref.WeakValueDictionary()
+
+
+def default_base_dir() -> str:
+    """The per-user directory that holds the channels (not created here)."""
+    env = os.environ.get("HIL_CAN_DIR")
+    if env:
+        return env
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    if runtime and os.path.isdir(runtime):
+        return os.path.join(runtime, "hil-can")
+    return f"/tmp/hil-can-{os.getuid()}"
+
+
+def check_private_dir(path: str) -> None:
+    """Raise CanInitializationError unless `path` is a real directory of ours, mode 0700-ish."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        raise can.CanInitializationError(f"hil_local: directory {path} does not exist") from None
+    if stat.S_ISLNK(st.st_mode):
+        raise can.CanInitializationError(f"hil_local: refusing {path}: it is a symbolic link")
+    if not stat.S_ISDIR(st.st_mode):
+        raise can.CanInitializationError(f"hil_local: refusing {path}: not a directory")
+    if st.st_uid != os.getuid():
+        raise can.CanInitializationError(
+            f"hil_local: refusing {path}: owned by uid {st.st_uid}, not by you (uid {os.getuid()})"
+        )
+    if st.st_mode & 0o077:
+        raise can.CanInitializationError(
+            f"hil_local: refusing {path}: mode {stat.S_IMODE(st.st_mode):04o} lets other users in "
+            f"(needs 0700; fix with chmod 700 {path})"
+        )
+
+
+def ensure_private_dir(path: str) -> bool:
+    """Create `path` with mode 0700 if missing, then check it is private. True if created."""
+    created = False
+    try:
+        os.mkdir(path, 0o700)
+        created = True
+    except FileExistsError:
+        pass
+    except FileNotFoundError:
+        raise can.CanInitializationError(f"hil_local: cannot create {path}: parent missing") from None
+    check_private_dir(path)
+    return created
+
+
+def _pid_alive(socket_name: str) -> bool:
+    """Whether the process named in a socket file name (``<pid>-<token>.sock``) exists."""
+    try:
+        os.kill(int(socket_name.split("-", 1)[0]), 0)
+    except ValueError:
+        return True  # not one of ours: leave it alone
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_channel_if_dead(directory: str) -> bool:
+    """Remove a channel with no live node (the caller holds its lock). True if removed.
+
+    A socket file whose connect() is refused belongs to a dead process and is removed.
+    """
+    with os.scandir(directory) as entries:
+        names = [e.name for e in entries if e.name.endswith(SOCKET_SUFFIX)]
+    for name in names:
+        probe = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        try:
+            probe.connect(os.path.join(directory, name))
+            return False  # a live node remains
+        except ConnectionRefusedError:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(os.path.join(directory, name))
+        except FileNotFoundError:
+            pass
+        finally:
+            probe.close()
+    for name in (GENERATION_NAME, LOCK_NAME):
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(os.path.join(directory, name))
+    try:
+        os.rmdir(directory)
+    except OSError:  # a joiner created a file meanwhile: the channel lives on
+        return False
+    return True
+
+
+def remove_dead_channels(base_dir: Optional[str] = None) -> list[str]:
+    """Remove the channels every node of which has died (SIGKILL leaves them behind).
+
+    Called when a node creates a new channel, so that one run per channel does not pile
+    up directories. Returns the names removed.
+    """
+    base = base_dir or default_base_dir()
+    removed = []
+    try:
+        entries = [e for e in os.scandir(base) if e.is_dir(follow_symlinks=False) and CHANNEL_NAME.fullmatch(e.name)]
+    except FileNotFoundError:
+        return removed
+    for entry in entries:
+        try:
+            names = [n for n in os.listdir(entry.path) if n.endswith(SOCKET_SUFFIX)]
+        except FileNotFoundError:
+            continue
+        if not names or any(_pid_alive(n) for n in names):
+            continue  # empty: a joiner is just creating it; else a node may live
+        try:
+            lock_fd = os.open(os.path.join(entry.path, LOCK_NAME), os.O_RDWR | os.O_CLOEXEC)
+        except FileNotFoundError:
+            continue
+        try:
+            fcntl.flock(lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(lock_fd)
+            continue  # somebody is working in it: not dead
+        try:
+            if os.stat(os.path.join(entry.path, LOCK_NAME)).st_ino == os.fstat(lock_fd).st_ino \
+                    and _remove_channel_if_dead(entry.path):
+                removed.append(entry.name)
+        except FileNotFoundError:
+            pass
+        finally:
+            os.close(lock_fd)
+    return removed
+
+
+def channel_dir(channel: str, base_dir: Optional[str] = None) -> str:
+    """The directory of one channel (validates the channel name)."""
+    if not isinstance(channel, str) or not CHANNEL_NAME.fullmatch(channel):
+        raise ValueError(
+            f"hil_local: bad channel name {channel!r} (use 1-48 letters, digits, '_', '-', '.', "
+            "not starting with '.' or '-')"
+        )
+    return os.path.join(base_dir or default_base_dir(), channel)
+
+
+class LocalBus(BusABC):
+    """A python-can bus on a local channel (see the module docstring for the semantics)."""
+
+    def __init__(
+        self,
+        channel: Any = None,
+        can_filters: Optional[can.typechecking.CanFilters] = None,
+        receive_own_messages: bool = False,
+        fd: bool = True,
+        total_order: bool = False,
+        busy_poll: float = DEFAULT_BUSY_POLL,
+        max_backlog: int = MAX_BACKLOG,
+        base_dir: Optional[str] = None,
+        **kwargs: Any,
+    ) -> None:
+        if channel is None or channel == "":
+            raise ValueError("hil_local: a channel name is required, e.g. can.Bus(interface='hil_local', channel='run1')")
+        self.channel = str(channel)
+        self._dir = channel_dir(self.channel, base_dir)
+        self._base_dir = os.path.dirname(self._dir)
+        self.receive_own_messages = bool(receive_own_messages)
+        self.fd = bool(fd)
+        self.total_order = bool(total_order)
+        self.busy_poll = float(busy_poll)  # [s]
+        if not 0.0 <= self.busy_poll <= 0.1:
+            raise ValueError(f"hil_local: busy_poll must be within [0, 0.1] s, got {busy_poll!r}")
+        self.max_backlog = int(max_backlog)  # [frames] held in memory while a send waits
+        if self.max_backlog < 0:
+            raise ValueError(f"hil_local: max_backlog must be >= 0, got {max_backlog!r}")
+        self._can_protocol = CanProtocol.CAN_FD if self.fd else CanProtocol.CAN_20
+        self.channel_info = f"hil local bus channel {self.channel}"
+
+        self._token = secrets.randbits(32)
+        self._name = f"{os.getpid()}-{self._token:08x}{SOCKET_SUFFIX}"
+        self._path = os.path.join(self._dir, self._name)
+        if len(os.fsencode(self._path)) > SUN_PATH_MAX:
+            raise ValueError(
+                f"hil_local: socket path {self._path} is longer than {SUN_PATH_MAX} bytes "
+                "(use a shorter channel name or base directory)"
+            )
+        ensure_private_dir(self._base_dir)
+
+        self._tx_lock = threading.Lock()  # one sender at a time within this process
+        self._rx_lock = threading.Lock()  # one reader of the socket/backlog at a time
+        self._backlog: deque[bytes] = deque()  # frames drained from our socket while blocked
+        self._peers: list[tuple[str, socket.socket]] = []  # (socket file name, connected socket)
+        self._generation_seen = -1
+        self._rcvtimeo: Optional[float] = -1.0  # SO_RCVTIMEO currently set (-1: unknown)
+        self._poll = select.poll()
+        self._sock: Optional[socket.socket] = None
+        self._lock_fd = -1
+        self._holding_lock = False  # True while this node holds the channel lock
+
+        self._join()
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+
+    # ---------------------------------------------------------------- join and leave
+
+    def _join(self) -> None:
+        """Open the channel (creating it if needed) and bind our socket under the lock."""
+        for _attempt in range(100):
+            if ensure_private_dir(self._dir):  # a new channel: tidy up the dead ones
+                remove_dead_channels(self._base_dir)
+            try:
+                lock_fd = os.open(os.path.join(self._dir, LOCK_NAME), os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+            except FileNotFoundError:
+                continue  # the last node removed the channel meanwhile: start again
+            fcntl.flock(lock_fd, fcntl.LOCK_EX)
+            # The last node leaving unlinks .lock: make sure ours is still the live one.
+            try:
+                live = os.stat(os.path.join(self._dir, LOCK_NAME)).st_ino == os.fstat(lock_fd).st_ino
+            except FileNotFoundError:
+                live = False
+            if not live:
+                os.close(lock_fd)
+                continue
+            self._lock_fd = lock_fd
+            try:
+                self._open_generation()
+                sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+                sock.setblocking(True)
+                sock.bind(self._path)
+                self._sock = sock
+                self._poll.register(sock.fileno(), select.POLLIN)
+                self._bump_generation()
+                self._rescan()
+                _NODES_OF_THIS_PROCESS[self._name] = self
+            except BaseException:
+                self._release_resources()
+                raise
+            finally:
+                if self._lock_fd >= 0:
+                    fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
+            return
+        raise can.CanInitializationError(f"hil_local: could not join channel {self.channel} (it kept vanishing)")
+
+    def _open_generation(self) -> None:
+        fd = os.open(os.path.join(self._dir, GENERATION_NAME), os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+        try:
+            if os.fstat(fd).st_size < 8:
+                os.ftruncate(fd, 8)
+            self._generation_map = mmap.mmap(fd, 8)
+        finally:
+            os.close(fd)
+        self._generation = memoryview(self._generation_map).cast("Q")
+
+    def _bump_generation(self) -> None:
+        """Tell every node to re-scan the channel (caller holds the channel lock)."""
+        self._generation[0] = (self._generation[0] + 1) & 0xFFFFFFFFFFFFFFFF
+
+    def _rescan(self) -> None:
+        """Connect to every node's socket; drop the gone, remove stale (caller holds the lock)."""
+        self._generation_seen = self._generation[0]
+        current = dict(self._peers)
+        peers: list[tuple[str, socket.socket]] = []
+        removed_stale = False
+        with os.scandir(self._dir) as entries:
+            names = sorted(e.name for e in entries if e.name.endswith(SOCKET_SUFFIX))
+        for name in names:
+            if name == self._name and not self.receive_own_messages:
+                continue
+            sock = current.pop(name, None)
+            if sock is None:
+                sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+                try:
+                    sock.connect(os.path.join(self._dir, name))
+                except ConnectionRefusedError:  # nobody bound: its process died
+                    sock.close()
+                    self._remove_stale(name)
+                    removed_stale = True
+                    continue
+                except FileNotFoundError:  # left meanwhile
+                    sock.close()
+                    continue
+                sock.setblocking(True)  # we pass MSG_DONTWAIT per send and poll ourselves
+            peers.append((name, sock))
+        for sock in current.values():
+            sock.close()
+        self._peers = peers
+        if removed_stale:
+            self._bump_generation()
+            self._generation_seen = self._generation[0]
+
+    def _remove_stale(self, name: str) -> None:
+        try:
+            os.unlink(os.path.join(self._dir, name))
+        except FileNotFoundError:
+            pass
+
+    def _drop_peer(self, name: str, sock: socket.socket, deadline: Optional[float]) -> None:
+        """A peer refused a frame: its process is gone. Remove its socket file."""
+        sock.close()
+        self._peers = [(n, s) for (n, s) in self._peers if n != name]
+        with self._channel_locked(deadline):
+            self._remove_stale(name)
+            before = self._generation[0]
+            self._bump_generation()
+            if self._generation_seen == before:  # else a change we have not seen is pending
+                self._generation_seen = self._generation[0]
+
+    @contextlib.contextmanager
+    def _channel_locked(self, deadline: Optional[float]):
+        """Hold the channel lock for a membership change (re-entrant within this node)."""
+        if self._holding_lock:
+            yield
+            return
+        self._acquire_channel(deadline)
+        try:
+            yield
+        finally:
+            self._release_channel()
+
+    def shutdown(self) -> None:
+        """Leave the channel: remove our socket, and the channel directory if we were last."""
+        if self._is_shutdown:
+            return
+        super().shutdown()
+        with self._tx_lock:
+            if self._sock is None:
+                return
+            try:
+                self._acquire_channel(deadline=None)
+            except OSError:
+                self._release_resources()
+                return
+            try:
+                self._remove_stale(self._name)
+                self._bump_generation()
+                _remove_channel_if_dead(self._dir)
+            finally:
+                self._release_channel()
+                self._release_resources()
+
+    def _release_resources(self) -> None:
+        if _NODES_OF_THIS_PROCESS.get(self._name) is self:
+            del _NODES_OF_THIS_PROCESS[self._name]
+        for _name, sock in self._peers:
+            sock.close()
+        self._peers = []
+        if self._sock is not None:
+            try:
+                self._poll.unregister(self._sock.fileno())
+            except (KeyError, ValueError):
+                pass
+            self._sock.close()
+            self._sock = None
+        if getattr(self, "_generation", None) is not None:
+            self._generation.release()
+            self._generation = None
+            self._generation_map.close()
+        if self._lock_fd >= 0:
+            os.close(self._lock_fd)
+            self._lock_fd = -1
+
+    # ---------------------------------------------------------------- transmit
+
+    def send(self, msg: Message, timeout: Optional[float] = None) -> None:
+        """Send `msg` to every other node; block up to `timeout` [s] (None: for ever)."""
+        if self._sock is None:
+            raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down")
+        datagram = self._pack(msg)
+        deadline = None if timeout is None else time.monotonic() + max(0.0, float(timeout))
+        with self._tx_lock:
+            if self.total_order:
+                self._acquire_channel(deadline)
+            try:
+                if self._generation[0] != self._generation_seen:  # someone joined or left
+                    with self._channel_locked(deadline):
+                        self._rescan()
+                for name, sock in self._peers:
+                    try:
+                        sock.send(datagram, socket.MSG_DONTWAIT)
+                    except BlockingIOError:
+                        self._send_blocking(name, sock, datagram, deadline, timeout)
+                    except (ConnectionRefusedError, ConnectionResetError, BrokenPipeError):
+                        self._drop_peer(name, sock, deadline)
+            finally:
+                if self.total_order:
+                    self._release_channel()
+
+    def _pack(self, msg: Message) -> bytes:
+        if msg.is_extended_id:
+            if not 0 <= msg.arbitration_id <= CAN_EFF_MASK:
+                raise ValueError(f"hil_local: extended ID 0x{msg.arbitration_id:X} out of range (29 bits)")
+            can_id = msg.arbitration_id | CAN_EFF_FLAG
+        else:
+            if not 0 <= msg.arbitration_id <= CAN_SFF_MASK:
+                raise ValueError(f"hil_local: standard ID 0x{msg.arbitration_id:X} out of range (11 bits)")
+            can_id = msg.arbitration_id
+        flags = 0
+        if msg.is_fd:
+            if not self.fd:
+                raise ValueError(f"hil_local: CAN FD frame sent on a classic bus (channel {self.channel}, fd=False)")
+            flags = CANFD_FDF | (CANFD_BRS if msg.bitrate_switch else 0) | (CANFD_ESI if msg.error_state_indicator else 0)
+        if msg.is_remote_frame:
+            can_id |= CAN_RTR_FLAG
+            length = msg.dlc
+            data = b""
+        else:
+            data = msg.data
+            length = len(data)
+        if msg.is_error_frame:
+            can_id |= CAN_ERR_FLAG
+        if length > (CANFD_MAX_DLEN if msg.is_fd else CAN_MAX_DLEN):
+            kind = "CAN FD" if msg.is_fd else "classic CAN"
+            raise ValueError(f"hil_local: {length} data bytes is too long for a {kind} frame (ID 0x{msg.arbitration_id:X})")
+        return DATAGRAM.pack(MAGIC, VERSION, 0, self._token, time.time(), can_id, length, flags, 0, 0, data)
+
+    def _acquire_channel(self, deadline: Optional[float]) -> None:
+        """Take the channel lock; while waiting, keep draining our queue.
+
+        A holder may be blocked sending to us (total_order): we must keep reading, or the
+        two of us would wait for each other for ever.
+        """
+        try:
+            fcntl.flock(self._lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            self._holding_lock = True
+            return
+        except BlockingIOError:
+            pass
+        spins = 0
+        while True:
+            self._drain_own_queue()
+            if deadline is not None and time.monotonic() >= deadline:
+                raise CanOperationError(
+                    f"hil_local: send timed out waiting for channel {self.channel} "
+                    "(another node holds it: its receivers are not reading)"
+                )
+            spins += 1
+            if spins < 20:
+                pass  # the holder is most likely running on another core, releasing now
+            elif spins < 200:
+                os.sched_yield()  # or it is waiting for our core
+            else:
+                self._poll.poll(1)  # [ms] it is blocked: wake early if a frame comes in to drain
+            try:
+                fcntl.flock(self._lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                self._holding_lock = True
+                return
+            except BlockingIOError:
+                pass
+
+    def _release_channel(self) -> None:
+        self._holding_lock = False
+        fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
+
+    def _send_blocking(self, name: str, sock: socket.socket, datagram: bytes,
+                       deadline: Optional[float], timeout: Optional[float]) -> None:
+        """The peer's queue is full: wait for room (draining our own queue meanwhile)."""
+        # A node of this very process (pid in its name) cannot read while we wait: drain it.
+        same_process = name.startswith(f"{os.getpid()}-")
+        peer_node = _NODES_OF_THIS_PROCESS.get(name) if same_process else None
+        poller = select.poll()
+        poller.register(sock.fileno(), select.POLLOUT)
+        own_fd = self._sock.fileno()
+        poller.register(own_fd, select.POLLIN)
+        while True:
+            if peer_node is not None and peer_node._sock is not None:
+                peer_node._drain_own_queue()
+            try:
+                sock.send(datagram, socket.MSG_DONTWAIT)
+                return
+            except BlockingIOError:
+                pass
+            except (ConnectionRefusedError, ConnectionResetError, BrokenPipeError):
+                self._drop_peer(name, sock, deadline)
+                return
+            if deadline is None:
+                wait_ms = None
+            else:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise CanOperationError(
+                        f"hil_local: send timed out after {timeout} s on channel {self.channel}: "
+                        f"node {name} is not reading (its receive queue is full)"
+                    )
+                wait_ms = left * 1e3
+            for fd, _event in poller.poll(wait_ms):
+                if fd == own_fd and not self._drain_own_queue():
+                    poller.unregister(own_fd)  # backlog full: stop watching our queue
+
+    def _drain_own_queue(self) -> bool:
+        """Move waiting frames from our socket into the backlog. False when the backlog is full."""
+        if not self._rx_lock.acquire(blocking=False):
+            return True  # another thread is reading our socket right now
+        try:
+            recv = self._sock.recv
+            backlog = self._backlog
+            while len(backlog) < self.max_backlog:
+                try:
+                    backlog.append(recv(DATAGRAM_SIZE + 1, socket.MSG_DONTWAIT))
+                except BlockingIOError:
+                    return True
+            return False
+        finally:
+            self._rx_lock.release()
+
+    # ---------------------------------------------------------------- receive
+
+    def _recv_internal(self, timeout: Optional[float]) -> tuple[Optional[Message], bool]:
+        sock = self._sock
+        if sock is None:
+            raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down")
+        with self._rx_lock:
+            if self._backlog:
+                datagram = self._backlog.popleft()
+            else:
+                try:
+                    datagram = self._read_datagram(sock, timeout)
+                except OSError as error:
+                    if self._sock is None:
+                        raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down") from None
+                    raise CanOperationError(f"hil_local: receive failed on channel {self.channel}: {error}") from error
+                if datagram is None:
+                    return None, False
+        return self._unpack(datagram), False
+
+    def _read_datagram(self, sock: socket.socket, timeout: Optional[float]) -> Optional[bytes]:
+        try:
+            return sock.recv(DATAGRAM_SIZE + 1, socket.MSG_DONTWAIT)  # one syscall when a frame waits
+        except BlockingIOError:
+            if timeout is not None and timeout <= 0:
+                return None
+            return self._wait_for_datagram(sock, timeout)
+
+    def _wait_for_datagram(self, sock: socket.socket, timeout: Optional[float]) -> Optional[bytes]:
+        """Poll briefly (busy_poll), then sleep in recv() with SO_RCVTIMEO = timeout."""
+        spin = self.busy_poll if timeout is None else min(self.busy_poll, timeout)
+        if spin > 0:
+            clock = time.perf_counter
+            end = clock() + spin
+            recv, yield_core = sock.recv, os.sched_yield
+            while clock() < end:
+                yield_core()  # the sender may be waiting for this very core
+                try:
+                    return recv(DATAGRAM_SIZE + 1, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    pass
+        if timeout != self._rcvtimeo:
+            self._set_rcvtimeo(timeout)
+        try:
+            return sock.recv(DATAGRAM_SIZE + 1)
+        except BlockingIOError:  # SO_RCVTIMEO expired
+            return None
+
+    def _set_rcvtimeo(self, timeout: Optional[float]) -> None:
+        """Let the kernel time out recv() (one syscall per frame; 0 means no timeout)."""
+        seconds, micros = 0, 0  # None: wait for ever
+        if timeout is not None:
+            seconds = int(timeout)
+            micros = int((timeout - seconds) * 1e6)
+            if seconds == 0 and micros == 0:
+                micros = 1  # a tiny positive timeout must not mean "for ever"
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("@ll", seconds, micros))
+        self._rcvtimeo = timeout
+
+    def _unpack(self, datagram: bytes) -> Optional[Message]:
+        if len(datagram) != DATAGRAM_SIZE or datagram[2] != VERSION or datagram[:2] != MAGIC:
+            raise CanOperationError(
+                f"hil_local: malformed datagram of {len(datagram)} bytes on channel {self.channel} "
+                f"(expected {DATAGRAM_SIZE}-byte version {VERSION} frames: mixed hil versions?)"
+            )
+        _m, _v, _r, token, timestamp, can_id, length, flags, _r0, _r1 = HEAD.unpack_from(datagram)
+        is_fd = bool(flags & CANFD_FDF)
+        if is_fd and not self.fd:
+            return None  # a classic socket does not see FD frames (as SocketCAN without CAN_RAW_FD_FRAMES)
+        is_extended = bool(can_id & CAN_EFF_FLAG)
+        is_remote = bool(can_id & CAN_RTR_FLAG)
+        return Message(
+            timestamp=timestamp,
+            arbitration_id=can_id & (CAN_EFF_MASK if is_extended else CAN_SFF_MASK),
+            is_extended_id=is_extended,
+            is_remote_frame=is_remote,
+            is_error_frame=bool(can_id & CAN_ERR_FLAG),
+            is_fd=is_fd,
+            bitrate_switch=bool(flags & CANFD_BRS),
+            error_state_indicator=bool(flags & CANFD_ESI),
+            dlc=length,
+            data=None if is_remote else datagram[DATA_OFFSET:DATA_OFFSET + length],
+            channel=self.channel,
+            is_rx=token != self._token,
+            check=False,
+        )
+
+    def fileno(self) -> int:
+        """The receive socket's descriptor, for select/asyncio.
+
+        After a send() that had to wait, frames may sit in the in-memory backlog without
+        the descriptor being readable: call recv(timeout=0) until it returns None.
+        """
+        if self._sock is None:
+            raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down")
+        return self._sock.fileno()
+
+    @property
+    def socket_path(self) -> str:
+        """This node's socket file."""
+        return self._path
+
+    @property
+    def channel_path(self) -> str:
+        """The channel's directory."""
+        return self._dir
+
+    @staticmethod
+    def _detect_available_configs() -> list[dict[str, Any]]:
+        """The channels of the default directory that have a node whose process lives."""
+        base = default_base_dir()
+        try:
+            check_private_dir(base)
+            channels = sorted(n for n in os.listdir(base) if CHANNEL_NAME.fullmatch(n))
+        except (OSError, can.CanInitializationError):
+            return []
+        live = []
+        for name in channels:
+            try:
+                if any(n.endswith(SOCKET_SUFFIX) and _pid_alive(n) for n in os.listdir(os.path.join(base, name))):
+                    live.append({"interface": "hil_local", "channel": name})
+            except OSError:
+                pass
+        return live

@@ -1,0 +1,149 @@
+"""The plant and firmware nodes on a python-can bus: lock-step or real-time tick loops.
+
+Each loop owns one side (`PlantSide`, `FirmwareSide`) and one bus, and streams its
+per-tick rows to a `RowSink`, so what it recorded survives its own death. They run as
+separate OS processes under `hil run` (or standalone as `hil plant` / `hil firmware`,
+facing any python-can bus), or as threads for the in-process `virtual` bus.
+
+Lock-step (default): the plant sends PlantSample(k), integrates [t_k, t_k+1], then waits
+for GateCommand(k); the firmware waits, on 1 kHz ticks, for DriveCommand(k/10).
+Real-time: tick k starts at t0 + k Ts on the wall clock; a GateCommand that is not there
+by the end of its tick is not latched (the previous gates stay) and counts as a miss.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+
+from hil.errors import NodeError
+from hil.nodes.firmware_side import FirmwareSide
+from hil.nodes.plant_side import BAD_CRC, LATCHED, PlantSide
+from hil.nodes.sink import RowSink
+from hil.wire import frames
+
+
+def _message(can_id: int, data) -> can.Message:
+    is_fd = frames.FRAMES[can_id][2]
+    return can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False,
+                       is_fd=is_fd, bitrate_switch=is_fd)
+
+
+class NodeStats:
+    """Counters a node reports at its end."""
+
+    def __init__(self):
+        self.ticks = 0
+        self.missed_deadlines = 0   # real-time: GateCommands not there in time
+        self.unknown_frames = 0     # frames of IDs this node does not use
+        self.wall_time = 0.0        # [s]
+
+    def as_dict(self) -> dict:
+        return dict(vars(self))
+
+
+def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
+               realtime: bool = False, start_on_command: bool = True, timeout: float = 10.0,
+               stop: threading.Event | None = None) -> NodeStats:
+    """Run the plant for `ticks` ticks on `bus`. Raises NodeError on a silent firmware."""
+    stats = NodeStats()
+    if start_on_command:
+        _wait_for(bus, frames.DRIVE_COMMAND_ID, timeout, stop, "plant: no DriveCommand from the host")
+    wall0 = time.perf_counter()
+    ts = side.plant.tick
+    for k in range(ticks):
+        if stop is not None and stop.is_set():
+            break
+        if realtime:
+            _sleep_until(wall0 + k * ts)
+        bus.send(_message(frames.PLANT_SAMPLE_ID, side.sample()))
+        sink.add(side.advance())
+        deadline = wall0 + (k + 1) * ts if realtime else time.perf_counter() + timeout
+        while True:
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                if realtime:
+                    stats.missed_deadlines += 1
+                    break
+                raise NodeError(f"plant: no GateCommand({k}) from the firmware within {timeout:g} s")
+            msg = bus.recv(remaining)
+            if msg is None:
+                continue
+            if msg.arbitration_id != frames.GATE_COMMAND_ID:
+                continue
+            outcome = side.latch(msg.data)
+            if outcome == LATCHED or outcome == BAD_CRC:  # a bad frame cannot be waited for
+                break
+        stats.ticks = k + 1
+    stats.wall_time = time.perf_counter() - wall0
+    sink.close()
+    return stats
+
+
+def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink, *,
+                  realtime: bool = False, timeout: float = 10.0,
+                  stop: threading.Event | None = None) -> NodeStats:
+    """Answer PlantSamples with GateCommands until tick `ticks - 1` (0: for ever)."""
+    stats = NodeStats()
+    held = None  # a PlantSample waiting for its DriveCommand (lock-step)
+    wall0 = time.perf_counter()
+    last_frame = wall0
+    while ticks <= 0 or stats.ticks < ticks:
+        if stop is not None and stop.is_set():
+            break
+        msg = bus.recv(0.1)
+        now = time.perf_counter()
+        if msg is None:
+            if now - last_frame > timeout and ticks > 0:
+                raise NodeError(f"firmware: no frame from the plant or the host for {timeout:g} s "
+                                f"(at tick {stats.ticks})")
+            continue
+        last_frame = now
+        can_id = msg.arbitration_id
+        if can_id == frames.DRIVE_COMMAND_ID:
+            side.drive_command(msg.data)
+            if held is None:
+                continue
+            data, held = held, None
+        elif can_id == frames.PLANT_SAMPLE_ID:
+            data = msg.data
+        else:
+            if can_id not in frames.FRAMES:
+                stats.unknown_frames += 1
+            continue
+        k = int.from_bytes(data[0:4], "little")
+        if not realtime and not side.command_ready(k):
+            held = data
+            continue
+        _, status_sent = side.plant_sample(data)
+        bus.send(_message(frames.GATE_COMMAND_ID, side.gate_buf))
+        if status_sent:
+            bus.send(_message(frames.DRIVE_STATUS_ID, side.status_buf))
+        sink.add(side.probe[:len(sink.columns)])
+        stats.ticks += 1
+    stats.wall_time = time.perf_counter() - wall0
+    sink.close()
+    return stats
+
+
+def _wait_for(bus, can_id, timeout, stop, what):
+    deadline = time.perf_counter() + timeout
+    while time.perf_counter() < deadline:
+        if stop is not None and stop.is_set():
+            return
+        msg = bus.recv(0.05)
+        if msg is not None and msg.arbitration_id == can_id:
+            return
+    raise NodeError(f"{what} within {timeout:g} s")
+
+
+def _sleep_until(t: float) -> None:
+    """Sleep to about 200 us before t, then spin: sleep alone is late by 50-100 us."""
+    while True:
+        remaining = t - time.perf_counter()
+        if remaining <= 0:
+            return
+        if remaining > 300e-6:
+            time.sleep(remaining - 200e-6)
+

@@ -1,0 +1,127 @@
+"""The firmware's side of the link: frames in, ISRs, frames out, for any `Firmware`.
+
+This is the drive's CAN driver and main loop, shared by every way of running firmware
+(the in-process runner, the `hil firmware` bus node, replay): one implementation, so that
+they are bit-identical by construction.
+
+Per tick k (docs/architecture.md "Time"): `drive_command()` keeps the newest
+DriveCommand as pending; `plant_sample()` latches the pending command into the input
+registers on ticks k = 10 m (never between: a command that overtakes PlantSample(10 m - 1)
+on the bus must not act a tick early), writes PlantSample(k) into the input registers, runs
+the firmware's `tick` (fast ISR, then the slow ones that are due) and packs GateCommand(k),
+plus DriveStatus(m) on ticks k = 10 m. In lock-step the node first waits until
+`command_ready(k)`: the pending command is DriveCommand(m) (alive counter m mod 256).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from firmware.program import Firmware
+from hil.wire import frames
+
+SLOW_DIVISOR = 10  # fast ticks per 1 kHz host period
+
+
+@njit(cache=True, nogil=True)
+def _load_sample(buf, inputs, codes):
+    """PlantSample bytes -> input registers; returns the tick (-1 if the frame is short)."""
+    tick, ok = frames.unpack_plant_sample(buf, codes)
+    if buf.shape[0] < frames.PLANT_SAMPLE_LEN:
+        return np.int64(-1)
+    r = inputs[0]
+    r.tick = tick
+    for ch in range(4):
+        r.adc[ch] = codes[ch]
+    r.enc_count = codes[4]
+    r.plant_status = codes[5]
+    r.sample_ok = 1 if ok else 0
+    return tick
+
+
+@njit(cache=True, nogil=True)
+def _load_command(buf, inputs):
+    """DriveCommand bytes -> input registers (marked fresh for the next tick)."""
+    reference, mode, flags, alive, ok = frames.unpack_drive_command(buf)
+    r = inputs[0]
+    r.cmd_ok = 1 if ok else 0
+    r.cmd_fresh = 1
+    r.cmd_alive = alive
+    if ok:
+        r.cmd_ref = reference
+        r.cmd_mode = mode
+        r.cmd_enable = flags & frames.FLAG_ENABLE
+    return alive
+
+
+@njit(cache=True, nogil=True)
+def _emit(inputs, outputs, gate, gate_buf, status_buf, alive):
+    """Output registers -> GateCommand(k) bytes, and DriveStatus bytes on 1 kHz ticks.
+
+    Returns True when a DriveStatus was packed."""
+    o = outputs[0]
+    for leg in range(3):
+        gate[leg] = o.cmp[leg]
+    gate[3] = o.gate_mode
+    tick = inputs[0].tick
+    frames.pack_gate_command(tick, gate, gate_buf)
+    inputs[0].cmd_fresh = 0
+    if tick % SLOW_DIVISOR == 0:
+        frames.pack_drive_status(o.status_speed, o.status_torque, o.drive_state, o.fault_code,
+                                 alive & 0xFF, status_buf)
+        return True
+    return False
+
+
+def as_u8(data) -> np.ndarray:
+    """A frame's payload (bytes, bytearray or uint8 array) as a uint8 array, no copy."""
+    return data if isinstance(data, np.ndarray) else np.frombuffer(data, dtype=np.uint8)
+
+
+class FirmwareSide:
+    """One firmware instance and its link buffers."""
+
+    def __init__(self, firmware: Firmware, firmware_cfg: dict, board_cfg: dict):
+        self.firmware = firmware
+        (self.inputs, self.state, self.params, self.outputs,
+         self.counters, self.timing, self.probe) = firmware.new_memory(firmware_cfg, board_cfg)
+        self._tick = firmware.tick
+        self._codes = np.zeros(6, dtype=np.int32)
+        self._gate = np.zeros(4, dtype=np.int32)
+        self.gate_buf = np.zeros(frames.GATE_COMMAND_LEN, dtype=np.uint8)
+        self.status_buf = np.zeros(frames.DRIVE_STATUS_LEN, dtype=np.uint8)
+        self.status_alive = 0
+        self._pending = np.zeros(frames.DRIVE_COMMAND_LEN, dtype=np.uint8)
+        self._pending_alive = -1  # alive counter of the pending command, -1: none
+
+    def drive_command(self, data) -> int:
+        """Keep a DriveCommand until the next 1 kHz tick; returns its alive counter."""
+        arr = as_u8(data)
+        n = min(len(arr), frames.DRIVE_COMMAND_LEN)
+        self._pending[:] = 0
+        self._pending[:n] = arr[:n]
+        self._pending_alive = int(self._pending[6])
+        return self._pending_alive
+
+    def command_ready(self, k: int) -> bool:
+        """True unless tick k is a 1 kHz tick still waiting for its DriveCommand(k/10)."""
+        return k % SLOW_DIVISOR != 0 or self._pending_alive == (k // SLOW_DIVISOR) & 0xFF
+
+    def plant_sample(self, data: np.ndarray) -> tuple[int, bool]:
+        """Run tick k from PlantSample(k). Returns (k, status_sent).
+
+        `gate_buf` then holds GateCommand(k) and, when status_sent, `status_buf` holds
+        DriveStatus(k / 10). A short frame returns (-1, False) and runs nothing."""
+        k = int(_load_sample(as_u8(data), self.inputs, self._codes))
+        if k < 0:
+            return k, False
+        if k % SLOW_DIVISOR == 0 and self._pending_alive >= 0:
+            _load_command(self._pending, self.inputs)
+            self._pending_alive = -1
+        self._tick(self.inputs, self.state, self.params, self.outputs,
+                   self.counters, self.timing, self.probe)
+        sent = bool(_emit(self.inputs, self.outputs, self._gate, self.gate_buf,
+                          self.status_buf, self.status_alive))
+        if sent:
+            self.status_alive = (self.status_alive + 1) & 0xFF
+        return k, sent

@@ -1,0 +1,45 @@
+"""The host's side of the link: the reference as DriveCommand frames at 1 kHz.
+
+The host (a PLC, a supervisor PC) sends DriveCommand(m) for millisecond m. It sends
+DriveCommand(0) at the start and DriveCommand(m) when it sees PlantSample(10 m - 1), so
+that it reaches the firmware within the period before tick 10 m; in lock-step the
+firmware waits for it before running tick 10 m, which makes the exchange deterministic.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from hil.reference import reference_profile, reference_raw
+from hil.wire import frames
+
+MODES = {"speed": 0, "position": 1}
+
+
+class HostSide:
+    """The reference profile of a scenario and the DriveCommand frames that carry it."""
+
+    def __init__(self, reference_cfg: dict, duration: float, slow_divisor: int = 10):
+        self.values = reference_profile(reference_cfg, duration)  # [rad/s or rad] per ms
+        self.raw = reference_raw(self.values)
+        self.mode = MODES[reference_cfg["mode"]]
+        self.slow_divisor = slow_divisor
+        self.buf = np.zeros(frames.DRIVE_COMMAND_LEN, dtype=np.uint8)
+
+    @property
+    def periods(self) -> int:
+        return len(self.raw)
+
+    def command(self, m: int) -> np.ndarray:
+        """DriveCommand(m) bytes (the buffer is reused: copy to keep)."""
+        ref = int(self.raw[min(m, len(self.raw) - 1)])
+        frames.pack_drive_command(ref, self.mode, frames.FLAG_ENABLE, m & 0xFF, self.buf)
+        return self.buf
+
+    def command_due_after_sample(self, k: int) -> int:
+        """The millisecond whose command the host sends on seeing PlantSample(k), or -1."""
+        return (k + 1) // self.slow_divisor if (k + 1) % self.slow_divisor == 0 else -1
+
+    def reference_at_tick(self, ticks: np.ndarray) -> np.ndarray:
+        """The reference value in force at each tick (what the firmware received) [SI]."""
+        m = np.minimum(np.asarray(ticks) // self.slow_divisor, len(self.values) - 1)
+        return self.raw[m].astype(np.float64) * frames.REFERENCE_SCALE

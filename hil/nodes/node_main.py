@@ -1,0 +1,88 @@
+"""The body of `hil plant` and `hil firmware`: one node on one bus, standalone.
+
+Each builds its side from the scenario, compiles (a warm-up tick on throwaway state, so
+numba compiles before the first real frame, not during it), opens the bus, says `ready`
+when asked, runs its loop and leaves its recordings in the parts directory: per-tick rows
+(streamed, see hil.nodes.sink), `ROLE.stats.json`, and for the firmware its ISR timing
+record `firmware.timing.npy`.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from hil.bus.transport import open_bus
+from hil.drives import firmware_for
+from hil.nodes.bus_nodes import firmware_loop, plant_loop
+from hil.nodes.firmware_side import FirmwareSide
+from hil.nodes.inprocess import board_config
+from hil.nodes.plant_side import PlantSide
+from hil.nodes.sink import RowSink
+
+
+def _firmware_side(scenario) -> FirmwareSide:
+    cfg = scenario.section("firmware")
+    return FirmwareSide(firmware_for(cfg["name"]), cfg, board_config(scenario))
+
+
+def warm_up(scenario) -> None:
+    """One tick through both sides on throwaway state: compiles (or loads) every kernel."""
+    plant = PlantSide(scenario)
+    fw = _firmware_side(scenario)
+    fw.plant_sample(plant.sample())
+    plant.advance()
+    plant.latch(fw.gate_buf)
+
+
+def _ready(say_ready: bool) -> None:
+    if say_ready:
+        sys.stdout.write("ready\n")
+        sys.stdout.flush()
+
+
+def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = False,
+               timeout: float = 10.0, ready_line: bool = False, start_on_command: bool = True,
+               stop=None) -> dict:
+    warm_up(scenario)
+    side = PlantSide(scenario)
+    parts = Path(parts)
+    sink = RowSink(parts, "plant", side.signal_names)
+    bus, _ = open_bus(bus_spec)
+    try:
+        _ready(ready_line)
+        stats = plant_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout,
+                           start_on_command=start_on_command, stop=stop)
+    finally:
+        sink.close()
+        bus.shutdown()
+        facts = {"bad_gate_crc": side.bad_gate_crc, "stale_gates": side.stale_gates}
+        _write_stats(parts, "plant", facts, locals().get("stats"))
+    return facts
+
+
+def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = False,
+                  timeout: float = 10.0, ready_line: bool = False, stop=None) -> dict:
+    warm_up(scenario)
+    side = _firmware_side(scenario)
+    parts = Path(parts)
+    sink = RowSink(parts, "firmware", side.firmware.probe_names)
+    bus, _ = open_bus(bus_spec)
+    try:
+        _ready(ready_line)
+        stats = firmware_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout, stop=stop)
+    finally:
+        sink.close()
+        bus.shutdown()
+        np.save(parts / "firmware.timing.npy", side.timing)
+        _write_stats(parts, "firmware", {}, locals().get("stats"))
+    return {}
+
+
+def _write_stats(parts: Path, role: str, facts: dict, stats) -> None:
+    data = dict(facts)
+    if stats is not None:
+        data.update(stats.as_dict())
+    (parts / f"{role}.stats.json").write_text(json.dumps(data))

@@ -1,0 +1,96 @@
+"""What a run produces, whatever ran it: frames, signals, ISR timing, counters, facts.
+
+`FrameLog` keeps every frame of a run in preallocated arrays, in the canonical order of a
+lock-step tick (DriveCommand(m), PlantSample(k), GateCommand(k), DriveStatus(m)), so two
+runs can be compared frame by frame and written to trace files without Python objects
+per frame. `RunResult` is what the in-process runner and `hil run` return and what
+`hil.report` writes out.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MAX_FRAME = 16  # [bytes] longest frame of the wire format
+
+
+class FrameLog:
+    """Frames of a run: tick, CAN ID, length and payload per row."""
+
+    def __init__(self, ticks: int):
+        capacity = max(16, int(ticks) * 2 + int(ticks) // 5 + 8)  # 2 per tick + 2 per 10 ticks
+        self.tick = np.zeros(capacity, dtype=np.int64)
+        self.can_id = np.zeros(capacity, dtype=np.int32)
+        self.length = np.zeros(capacity, dtype=np.int8)
+        self.data = np.zeros((capacity, MAX_FRAME), dtype=np.uint8)
+        self.n = 0
+
+    def add(self, tick: int, can_id: int, payload) -> None:
+        if self.n == len(self.tick):
+            self._grow()
+        i = self.n
+        length = len(payload)
+        self.tick[i] = tick
+        self.can_id[i] = can_id
+        self.length[i] = length
+        self.data[i, :length] = payload
+        self.n = i + 1
+
+    def _grow(self) -> None:
+        for name in ("tick", "can_id", "length", "data"):
+            a = getattr(self, name)
+            b = np.zeros((2 * a.shape[0],) + a.shape[1:], dtype=a.dtype)
+            b[:a.shape[0]] = a
+            setattr(self, name, b)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def rows(self):
+        """(tick, can_id, payload bytes) per frame, in order."""
+        for i in range(self.n):
+            yield int(self.tick[i]), int(self.can_id[i]), bytes(self.data[i, :self.length[i]])
+
+    def of_id(self, can_id: int):
+        """(ticks, payloads[n, length]) of the frames with one CAN ID."""
+        sel = np.nonzero(self.can_id[:self.n] == can_id)[0]
+        length = int(self.length[sel[0]]) if len(sel) else 0
+        return self.tick[sel].copy(), self.data[sel, :length].copy()
+
+    def equals(self, other: "FrameLog") -> bool:
+        n = self.n
+        return (n == other.n and np.array_equal(self.tick[:n], other.tick[:n])
+                and np.array_equal(self.can_id[:n], other.can_id[:n])
+                and np.array_equal(self.length[:n], other.length[:n])
+                and np.array_equal(self.data[:n], other.data[:n]))
+
+    def write_trace(self, out_dir, ts: float, channel: str = "vcan0") -> None:
+        """trace.log and trace.blf of these frames in out_dir (virtual timestamps)."""
+        from hil.wire.trace import TraceWriter
+
+        with TraceWriter(out_dir, channel=channel, ts=ts) as writer:
+            for i in range(self.n):
+                writer.record(int(self.tick[i]), int(self.can_id[i]), self.data[i, :self.length[i]])
+
+
+@dataclass
+class RunResult:
+    scenario: object
+    transport: str
+    ticks: int
+    wall_time: float  # [s]
+    signals: dict
+    frames: FrameLog | None
+    timing: np.ndarray  # firmware.scheduler timing record, one row per ISR
+    isr_specs: tuple
+    counters: dict = field(default_factory=dict)
+    error: str | None = None  # set when the run failed; the rest holds what was recorded
+
+    @property
+    def simulated_time(self) -> float:
+        return self.ticks * self.scenario.tick  # [s]
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.simulated_time / self.wall_time if self.wall_time > 0 else float("inf")

@@ -1,0 +1,55 @@
+"""Per-tick signal rows streamed to disk, so a node that dies keeps what it recorded.
+
+A node writes `NAME.json` (the column names) and appends float64 rows to `NAME.f64`,
+flushing every `flush_rows` rows: memory stays flat however long the run, and a node
+killed with SIGKILL loses at most the last unflushed rows. `read_rows` reads whole rows
+back (a torn last row is dropped).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+class RowSink:
+    def __init__(self, directory, name: str, columns, flush_rows: int = 1000):
+        self.path = Path(directory) / f"{name}.f64"
+        self.columns = tuple(columns)
+        (Path(directory) / f"{name}.json").write_text(json.dumps({"columns": list(self.columns)}))
+        self._file = open(self.path, "wb")
+        self._buf = np.zeros((flush_rows, max(len(self.columns), 1)), dtype=np.float64)
+        self._n = 0
+        self.rows = 0
+
+    def add(self, row) -> None:
+        self._buf[self._n, :len(self.columns)] = row
+        self._n += 1
+        if self._n == self._buf.shape[0]:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._n:
+            self._file.write(self._buf[:self._n, :len(self.columns)].tobytes())
+            self.rows += self._n
+            self._n = 0
+        self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self.flush()
+            self._file.close()
+
+
+def read_rows(directory, name: str) -> dict[str, np.ndarray]:
+    """The columns a RowSink wrote, as arrays of whole rows ({} if nothing was written)."""
+    meta = Path(directory) / f"{name}.json"
+    data = Path(directory) / f"{name}.f64"
+    if not meta.exists() or not data.exists():
+        return {}
+    columns = json.loads(meta.read_text())["columns"]
+    raw = np.fromfile(data, dtype=np.float64)
+    width = max(len(columns), 1)
+    rows = raw[: (raw.size // width) * width].reshape(-1, width)
+    return {c: rows[:, i].copy() for i, c in enumerate(columns)}

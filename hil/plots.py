@@ -1,0 +1,68 @@
+"""summary.png of a run: speed and reference, currents, voltages or gates, ISR timing."""
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+CURRENTS = (("i_a", "i_b", "i_c"), ("i_d", "i_q"))
+
+
+def summary_plot(result, report: dict, path) -> None:
+    s = result.signals
+    sc = result.scenario
+    mode = sc.section("reference")["mode"]
+    fig, axes = plt.subplots(4, 1, figsize=(10, 11), constrained_layout=True)
+    fig.suptitle(f"{sc.name}: {sc.description}  [{result.transport}]", fontsize=10)
+    t = s.get("t", np.zeros(0))
+
+    ax = axes[0]
+    if mode == "speed":
+        ax.plot(t, s["ref"], "k--", lw=1, label="reference")
+        ax.plot(t, s["w_M"], lw=1, label="w_M (plant, true)")
+        if "fw_w_M_est" in s:
+            ax.plot(t, s["fw_w_M_est"], lw=0.8, alpha=0.7, label="firmware estimate")
+        ax.set_ylabel("speed [rad/s]")
+    else:
+        ax.plot(t, np.degrees(s["ref"]), "k--", lw=1, label="reference")
+        ax.plot(t, np.degrees(s["theta_M"]), lw=1, label="theta_M (plant, true)")
+        ax.set_ylabel("angle [deg]")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+
+    ax = axes[1]
+    for names in CURRENTS:
+        if all(n in s for n in names):
+            for n in names:
+                ax.plot(t, s[n], lw=0.7, label=n)
+            break
+    ax.set_ylabel("current [A]")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+
+    ax = axes[2]
+    for n in ("u_a", "u_b", "u_c"):
+        if n in s:
+            ax.plot(t, s[n], lw=0.5, label=f"{n} (tick mean)")
+    ax.set_ylabel("phase voltage [V]")
+    ax.set_xlabel("t [s]")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+
+    ax = axes[3]
+    for isr in report["isr_timing"]["isrs"]:
+        h = isr["histogram"]
+        if h["counts"]:
+            ax.step(np.asarray(h["bin_lower_ns"]) / 1e3, h["counts"], where="post",
+                    label=f"{isr['name']}: p99 {isr['p99_ns'] / 1e3:.2f} us, "
+                          f"max {isr['max_ns'] / 1e3:.1f} us, budget {isr['budget_ns'] / 1e3:.0f} us")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("ISR execution time on the host [us]")
+    ax.set_ylabel("calls")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

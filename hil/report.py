@@ -1,0 +1,139 @@
+"""The outputs of a run: report.json, signals.npz and summary.png.
+
+report.json (schema in the README): `settings` (the scenario, every default filled),
+`run` (transport, ticks, simulated and wall time, real-time factor, mode, outcome),
+`metrics` (tracking errors of the plant's true speed or angle against the reference),
+`isr_timing` (per ISR, see hil.timing), `bus` (frames per ID, bus load at the configured
+bitrates), `counters` (CRC errors, stale or missed GateCommands, unknown frames).
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hil.timing import clock_overhead_ns, isr_statistics
+from hil.wire import frames
+
+SCHEMA_VERSION = 1
+
+
+def frame_bits(length: int, fd: bool) -> tuple[float, float]:
+    """Worst-case bits of one frame with an 11-bit ID: (at the nominal rate, at the data rate).
+
+    Classic: 44 + 8 n bits of fields, stuffing of up to (34 + 8 n - 1) / 4 bits, 3 bits of
+    interframe space. CAN FD with bit-rate switch: arbitration and end at the nominal rate
+    (29 bits + 3 interframe), control, data and CRC (17 bits, 21 above 16 bytes, plus the
+    fixed stuff bits) at the data rate, with stuffing of up to a fifth."""
+    if not fd:
+        return 44 + 8 * length + math.floor((34 + 8 * length - 1) / 4) + 3, 0.0
+    crc = 17 if length <= 16 else 21
+    data_phase = 5 + 8 * length + crc + math.ceil(crc / 4)
+    return 29 + 3 + 4, data_phase * 1.2
+
+
+def bus_load(frame_counts: dict[int, int], simulated_time: float, bitrate: float,
+             data_bitrate: float) -> dict:
+    """The bus load the traffic would cause on a real CAN (FD) bus, as a share of time."""
+    per_id = {}
+    total = 0.0
+    for can_id, count in frame_counts.items():
+        name, length, fd, _ = frames.FRAMES[can_id]
+        nominal, data = frame_bits(length, fd)
+        seconds = count * (nominal / bitrate + data / data_bitrate)
+        per_id[name] = seconds / simulated_time if simulated_time > 0 else float("nan")
+        total += seconds
+    load = total / simulated_time if simulated_time > 0 else float("nan")
+    app = sum(v for k, v in per_id.items() if k in ("DriveCommand", "DriveStatus"))
+    return {"bitrate": bitrate, "data_bitrate": data_bitrate, "load": load,
+            "per_frame": per_id, "over_100_percent": bool(load > 1.0),
+            "application_frames_load": app}
+
+
+def tracking_metrics(signals: dict, mode: str) -> dict:
+    """Errors of the plant's true speed (or angle) against the reference in force."""
+    if "t" not in signals or len(signals["t"]) == 0:
+        return {}
+    t = signals["t"]
+    true = signals["w_M"] if mode == "speed" else signals["theta_M"]
+    err = true - signals["ref"]
+    half = t >= t[-1] / 2
+    unit = "rad/s" if mode == "speed" else "rad"
+    return {
+        "quantity": "w_M" if mode == "speed" else "theta_M", "unit": unit,
+        "error_rms": float(np.sqrt(np.mean(err ** 2))),
+        "error_max_abs": float(np.max(np.abs(err))),
+        "second_half_error_rms": float(np.sqrt(np.mean(err[half] ** 2))),
+        "second_half_error_max_abs": float(np.max(np.abs(err[half]))),
+        "final_value": float(true[-1]), "final_reference": float(signals["ref"][-1]),
+    }
+
+
+def build_report(result, facts: dict | None = None) -> dict:
+    sc = result.scenario
+    counts = {}
+    if result.frames is not None:
+        ids, n = np.unique(result.frames.can_id[:result.frames.n], return_counts=True)
+        counts = {int(i): int(c) for i, c in zip(ids, n) if int(i) in frames.FRAMES}
+    elif "frames" in (facts or {}):
+        counts = facts["frames"]
+    bus_cfg = sc.section("bus")
+    timing_cfg = sc.section("timing")
+    simulated = len(result.signals.get("t", ())) * sc.tick
+    report = {
+        "schema": SCHEMA_VERSION,
+        "settings": sc.to_dict(),
+        "run": {
+            "transport": result.transport,
+            "ticks": int(len(result.signals.get("t", ()))),
+            "ticks_planned": sc.ticks,
+            "tick": sc.tick,
+            "simulated_time": simulated,
+            "wall_time": result.wall_time,
+            "realtime_factor": simulated / result.wall_time if result.wall_time > 0 else None,
+            "outcome": "failed" if result.error else "completed",
+            "error": result.error,
+            **(facts or {}).get("run", {}),
+        },
+        "metrics": tracking_metrics(result.signals, sc.section("reference")["mode"]),
+        "isr_timing": {
+            "isrs": isr_statistics(result.timing, result.isr_specs, timing_cfg["host_to_target"]),
+            "measurement_overhead": clock_overhead_ns(),
+            "assumption": (f"target time = host time x {timing_cfg['host_to_target']:g} "
+                           "(scenario timing.host_to_target): a uniform slowdown, no caches "
+                           "or wait states modelled"),
+        },
+        "bus": {
+            "frames": {frames.FRAMES[i][0]: c for i, c in counts.items()},
+            "load": bus_load(counts, simulated, bus_cfg["bitrate"], bus_cfg["data_bitrate"]),
+        },
+        "counters": dict(result.counters),
+    }
+    return report
+
+
+def _clean(value):
+    """JSON-safe: NaN and inf become None."""
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, np.generic):
+        return _clean(value.item())
+    return value
+
+
+def write_outputs(result, out_dir, facts: dict | None = None, plot: bool = True) -> dict:
+    """report.json, signals.npz and summary.png of `result` in out_dir; returns the report."""
+    out = Path(out_dir)
+    np.savez(out / "signals.npz", **result.signals)
+    report = build_report(result, facts)
+    (out / "report.json").write_text(json.dumps(_clean(report), indent=2) + "\n")
+    if plot:
+        from hil.plots import summary_plot
+        summary_plot(result, report, out / "summary.png")
+    return report

@@ -1,0 +1,253 @@
+"""`hil run`: the emulated drive as separate plant and firmware nodes on a CAN bus.
+
+The run process is the host: it resolves the bus, starts the firmware node and the plant
+node (OS processes; threads on python-can's in-process `virtual` bus), sends the
+reference as DriveCommand at 1 kHz, records every frame, watches the nodes, and writes
+report.json, trace.log, trace.blf, signals.npz and summary.png. A node that dies ends the
+run within a second or two with a NodeError naming it; what was recorded is kept.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hil.bus.transport import open_bus, resolve_bus_spec
+from hil.errors import NodeError
+from hil.nodes.firmware_side import SLOW_DIVISOR
+from hil.nodes.host import HostSide
+from hil.nodes.inprocess import assemble_signals, board_config
+from hil.nodes.recorder import host_loop
+from hil.nodes.result import RunResult
+from hil.nodes.sink import read_rows
+from hil.wire.trace import TraceWriter
+
+PARTS = ".parts"  # the nodes' own recordings inside the output directory
+READY_TIMEOUT = 120.0  # [s] a node's start-up, numba compilation included (cold cache)
+
+
+@dataclass
+class RunOptions:
+    bus: str = "auto"
+    realtime: bool = False
+    timeout: float = 10.0  # [s] silence after which a node counts as hung
+    progress: object = None  # callable(ticks_done, ticks, wall) or None
+    say: object = print      # one-line messages to the user
+    plot: bool = True
+    extra_node_args: list = field(default_factory=list)
+
+
+class _Node:
+    """A node process (or thread) and how to tell whether it died."""
+
+    def __init__(self, name):
+        self.name = name
+        self.proc: subprocess.Popen | None = None
+        self.thread: threading.Thread | None = None
+        self.error: str | None = None
+
+    def died(self) -> str | None:
+        if self.proc is not None:
+            rc = self.proc.poll()
+            if rc is None or rc == 0:
+                return None
+            if rc < 0:
+                try:
+                    how = signal.Signals(-rc).name
+                except ValueError:
+                    how = f"signal {-rc}"
+                return f"killed by {how}"
+            return self._stderr_line() or f"exited with code {rc}"
+        return self.error
+
+    def _stderr_line(self) -> str:
+        try:
+            err = self.proc.stderr.read().decode(errors="replace").strip().splitlines()
+        except Exception:
+            return ""
+        return err[-1] if err else ""
+
+    def stop(self, grace: float = 2.0) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(grace)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(grace)
+
+
+def node_command(role: str, scenario, bus_spec: str, parts: Path, ticks: int,
+                 realtime: bool) -> list[str]:
+    cmd = [sys.executable, "-m", "hil", role, str(scenario.path or scenario.name),
+           "--bus", bus_spec, "--parts", str(parts), "--ticks", str(ticks), "--ready-line"]
+    for o in scenario.overrides:
+        cmd += ["--set", o]
+    if realtime:
+        cmd.append("--realtime")
+    return cmd
+
+
+def _start_process(node: _Node, cmd: list[str]) -> None:
+    node.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, start_new_session=True)
+
+
+def _await_ready(node: _Node, timeout: float) -> None:
+    """Wait for the node's 'ready' line (printed once its bus is open and code compiled)."""
+    import selectors
+
+    sel = selectors.DefaultSelector()
+    sel.register(node.proc.stdout, selectors.EVENT_READ)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if sel.select(0.2):
+            line = node.proc.stdout.readline()
+            if line.strip() == b"ready":
+                return
+            if not line:
+                break
+        if node.proc.poll() is not None:
+            break
+    cause = node.died() or f"not ready within {timeout:g} s"
+    raise NodeError(f"{node.name} node failed to start: {cause}")
+
+
+def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]:
+    """Run `scenario` on a bus; returns (result, facts). The result is also returned on
+    failure (with `.error` set) holding everything recorded up to it."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    parts = out / PARTS
+    if parts.exists():
+        shutil.rmtree(parts)
+    parts.mkdir()
+    concrete, description = resolve_bus_spec(options.bus)
+    options.say(f"bus: {description}")
+    spec = str(concrete)
+    ticks = scenario.ticks
+    host = HostSide(scenario.section("reference"), scenario.duration, SLOW_DIVISOR)
+    fw_node, plant_node = _Node("firmware"), _Node("plant")
+    nodes = (fw_node, plant_node)
+    bus = None
+    error = None
+    stats = None
+    wall0 = time.perf_counter()
+    try:
+        bus, _ = open_bus(spec)
+        if concrete.transport == "virtual":
+            _start_threads(scenario, bus_spec=spec, parts=parts, ticks=ticks, options=options,
+                           fw_node=fw_node, plant_node=plant_node)
+        else:
+            _start_process(fw_node, node_command("firmware", scenario, spec, parts, ticks, options.realtime))
+            _await_ready(fw_node, READY_TIMEOUT)
+            _start_process(plant_node, node_command("plant", scenario, spec, parts, ticks, options.realtime))
+            _await_ready(plant_node, READY_TIMEOUT)
+
+        def watch():
+            for node in nodes:
+                cause = node.died()
+                if cause:
+                    raise NodeError(f"the {node.name} node died: {cause}")
+
+        progress = None
+        if options.progress is not None:
+            def progress(done, wall):
+                options.progress(done, ticks, wall)
+
+        wall0 = time.perf_counter()
+        with TraceWriter(out, ts=scenario.tick) as trace:
+            stats = host_loop(bus, host, ticks, trace, watch=watch, progress=progress,
+                              timeout=options.timeout)
+        for node in nodes:
+            _join(node, 5.0)
+        watch()
+    except KeyboardInterrupt:
+        error = "interrupted (Ctrl-C)"
+    except NodeError as exc:
+        error = str(exc)
+    finally:
+        wall = time.perf_counter() - wall0
+        for node in nodes:
+            node.stop()
+        if bus is not None:
+            bus.shutdown()
+    result, facts = collect(scenario, parts, host, error, wall, spec, stats, options.realtime)
+    return result, facts
+
+
+def _join(node: _Node, timeout: float) -> None:
+    if node.proc is not None:
+        try:
+            node.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            raise NodeError(f"the {node.name} node did not end within {timeout:g} s after the last tick")
+    elif node.thread is not None:
+        node.thread.join(timeout)
+
+
+def _start_threads(scenario, *, bus_spec, parts, ticks, options, fw_node, plant_node):
+    from hil.nodes.node_main import firmware_node, plant_node as run_plant
+
+    def target(node, fn):
+        try:
+            fn(scenario, bus_spec, parts, ticks, realtime=options.realtime, timeout=options.timeout)
+        except Exception as exc:  # reported through _Node.died
+            node.error = f"{type(exc).__name__}: {exc}"
+
+    ready = threading.Barrier(2)
+    for node, fn in ((fw_node, firmware_node), (plant_node, run_plant)):
+        node.thread = threading.Thread(target=target, args=(node, fn), daemon=True, name=node.name)
+    fw_node.thread.start()
+    plant_node.thread.start()
+    del ready
+
+
+def collect(scenario, parts: Path, host: HostSide, error, wall, spec, stats, realtime):
+    """Put the nodes' recordings together into a RunResult (whatever exists of them)."""
+    from hil.drives import firmware_for
+
+    plant_cols = read_rows(parts, "plant")
+    fw_cols = read_rows(parts, "firmware")
+    firmware = firmware_for(scenario.section("firmware")["name"])
+    plant_names = tuple(plant_cols)
+    plant_rows = np.column_stack([plant_cols[c] for c in plant_names]) if plant_cols else np.zeros((0, 0))
+    probe_names = tuple(fw_cols)
+    probe_rows = np.column_stack([fw_cols[c] for c in probe_names]) if fw_cols else np.zeros((0, 0))
+    if not probe_names:
+        probe_rows = np.zeros((len(plant_rows), 0))
+    signals = assemble_signals(scenario, host, plant_names, plant_rows, probe_names, probe_rows)
+    timing_path = parts / "firmware.timing.npy"
+    timing = np.load(timing_path) if timing_path.exists() else np.zeros((len(firmware.isrs), 0), np.int64)
+    node_stats = {}
+    for role in ("plant", "firmware"):
+        p = parts / f"{role}.stats.json"
+        if p.exists():
+            node_stats[role] = json.loads(p.read_text())
+    counters = {}
+    if "plant" in node_stats:
+        counters.update({k: v for k, v in node_stats["plant"].items() if k not in ("ticks", "wall_time")})
+    if "firmware" in node_stats:
+        counters["firmware_unknown_frames"] = node_stats["firmware"].get("unknown_frames", 0)
+    if stats is not None:
+        counters["host_unknown_frames"] = stats.unknown_frames
+    result = RunResult(scenario=scenario, transport=spec, ticks=len(signals["t"]), wall_time=wall,
+                       signals=signals, frames=None, timing=timing, isr_specs=firmware.isrs,
+                       counters=counters, error=error)
+    facts = {"run": {"mode": "realtime" if realtime else "lock-step",
+                     "first_tick_after_s": None if stats is None else stats.first_tick_wall,
+                     "nodes": node_stats}}
+    if stats is not None:
+        from hil.wire import frames as fr
+        by_name = {v[0]: k for k, v in fr.FRAMES.items()}
+        facts["frames"] = {by_name[n]: c for n, c in stats.frames.items()}
+    return result, facts

@@ -1,0 +1,82 @@
+"""Fixed-step integration building blocks shared by the motor kernels.
+
+The motor kernels (`plant.srm.step`, `plant.synrm.step`) integrate one tick as a chain of
+*segments* whose boundaries are the PWM edges of the period (switching-resolved model) and
+the load-step times; inside a segment the converter levels are constant and the state is
+advanced by classic RK4 with `n_substeps(length, h_max)` equal sub-steps. A diode event
+(a phase current reaching zero) is located inside a sub-step by a root find on the RK4
+step itself, so the state at the event is the RK4 solution at that instant, and the rest
+of the sub-step continues from there with the phase held at zero.
+
+numba cannot cache a function that takes another jitted function as an argument, so the
+derivative stays in each motor module; this module holds the pieces that do not need it:
+the RK4 arithmetic on fixed-size tuples (the hot path allocates nothing: the state lives
+in registers as an 8-tuple), the sub-step count and the Illinois root-find update.
+"""
+import math
+
+from numba import njit
+
+ROOT_TOL = 1e-10       # [relative to the sub-step] event-time tolerance of the root find
+ROOT_MAX_ITER = 60
+
+
+@njit(cache=True)
+def n_substeps(length, h_max):
+    """Equal sub-steps of at most h_max covering `length` [s] (at least one)."""
+    n = int(math.ceil(length / h_max - 1e-9))
+    return n if n > 1 else 1
+
+
+@njit(cache=True)
+def axpy8(z, h, k):
+    """z + h k for 8-tuples."""
+    return (z[0] + h * k[0], z[1] + h * k[1], z[2] + h * k[2], z[3] + h * k[3],
+            z[4] + h * k[4], z[5] + h * k[5], z[6] + h * k[6], z[7] + h * k[7])
+
+
+@njit(cache=True)
+def rk4_combine8(z, h, k1, k2, k3, k4):
+    """The RK4 update z + h/6 (k1 + 2 k2 + 2 k3 + k4) for 8-tuples."""
+    c = h / 6.0
+    return (z[0] + c * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+            z[1] + c * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+            z[2] + c * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+            z[3] + c * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+            z[4] + c * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+            z[5] + c * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+            z[6] + c * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
+            z[7] + c * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]))
+
+
+@njit(cache=True)
+def illinois_update(h_lo, g_lo, h_hi, g_hi, h_new, g_new, side):
+    """One Illinois (modified regula falsi) bracket update for a root of g on [h_lo, h_hi].
+
+    g_lo > 0 >= g_hi on entry (a current still positive at h_lo, not at h_hi). Returns the
+    new (h_lo, g_lo, h_hi, g_hi, side); halving the retained end's value when the same end
+    is kept twice keeps the convergence superlinear.
+    """
+    if g_new > 0.0:
+        h_lo, g_lo = h_new, g_new
+        if side == 1:
+            g_hi *= 0.5
+        side = 1
+    else:
+        h_hi, g_hi = h_new, g_new
+        if side == -1:
+            g_lo *= 0.5
+        side = -1
+    return h_lo, g_lo, h_hi, g_hi, side
+
+
+@njit(cache=True)
+def secant_point(h_lo, g_lo, h_hi, g_hi):
+    """The regula-falsi point between the bracket ends (bisection if degenerate)."""
+    den = g_lo - g_hi
+    if den <= 0.0:
+        return 0.5 * (h_lo + h_hi)
+    h = h_lo + (h_hi - h_lo) * g_lo / den
+    if not (h_lo < h < h_hi):
+        return 0.5 * (h_lo + h_hi)
+    return h

@@ -1,0 +1,157 @@
+"""Mechanics and load: inertia, viscous friction, load-torque profile, rotor constraint.
+
+    J dw_M/dt = T_e - T_L - b w_M,   dtheta_M/dt = w_M
+    T_L(t, w) = constant + sum of step_values[k] for step_times[k] <= t
+                + viscous * w + quadratic * w |w|
+
+Rotor "free" integrates both equations; "locked" holds w_M = 0 and theta_M = theta0;
+"driven" holds w_M = driven_speed (an ideal speed source, for identification tests) and
+integrates theta_M. Parameters come from the scenario's [mechanics] and [load] sections.
+The njit helpers here are called by the motor kernels (`plant.srm`, `plant.synrm`) on the
+packed array laid out in `plant.layout`; the load steps are integration boundaries there.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from plant import layout as L
+from plant.validate import choice, number, reject_unknown
+
+ROTORS = ("free", "locked", "driven")
+
+# per-motor defaults of the [mechanics] section (the papers' values)
+MECHANICS_DEFAULTS = {
+    "srm": {"j": 0.001, "b": 0.0},
+    "synrm": {"j": 0.00239, "b": 0.012},
+}
+
+
+@dataclass(frozen=True)
+class MechanicsParams:
+    """[mechanics]: inertia, viscous friction and the rotor's constraint."""
+
+    j: float = 0.001            # [kg m^2] rotor + load inertia
+    b: float = 0.0              # [N m s] viscous friction
+    rotor: str = "free"         # "free" | "locked" | "driven"
+    driven_speed: float = 0.0   # [rad/s] for rotor = "driven"
+    theta0: float = 0.0         # [rad] initial mechanical angle
+
+    def __post_init__(self):
+        number("mechanics", "j", self.j, lo=0.0, lo_open=True)
+        number("mechanics", "b", self.b, lo=0.0)
+        choice("mechanics", "rotor", self.rotor, ROTORS)
+        number("mechanics", "driven_speed", self.driven_speed)
+        number("mechanics", "theta0", self.theta0)
+
+    @classmethod
+    def from_dict(cls, section: dict, motor: str = "srm") -> "MechanicsParams":
+        """From a [mechanics] table; defaults of j and b follow the motor ("srm" | "synrm")."""
+        reject_unknown("mechanics", section, cls)
+        if "kind" in section:
+            raise ValueError("mechanics.kind: unknown key")
+        return cls(**{**MECHANICS_DEFAULTS.get(motor, {}), **section})
+
+    def pack(self) -> np.ndarray:
+        block = np.zeros(8)
+        block[L.P_J - L.MECH] = self.j
+        block[L.P_B - L.MECH] = self.b
+        block[L.P_ROTOR - L.MECH] = ROTORS.index(self.rotor)
+        block[L.P_DRIVEN_SPEED - L.MECH] = self.driven_speed
+        block[L.P_THETA0 - L.MECH] = self.theta0
+        return block
+
+    def initial_speed(self) -> float:
+        """[rad/s] w_M at t = 0: the driven speed for a driven rotor, else 0."""
+        return self.driven_speed if self.rotor == "driven" else 0.0
+
+
+@dataclass(frozen=True)
+class LoadParams:
+    """[load]: load torque = constant + steps + viscous * w + quadratic * w |w|."""
+
+    constant: float = 0.0       # [N m]
+    step_times: tuple = field(default=())   # [s] increasing
+    step_values: tuple = field(default=())  # [N m] added from each step time on
+    viscous: float = 0.0        # [N m s]
+    quadratic: float = 0.0      # [N m s^2]
+
+    def __post_init__(self):
+        number("load", "constant", self.constant)
+        number("load", "viscous", self.viscous, lo=0.0)
+        number("load", "quadratic", self.quadratic, lo=0.0)
+        for key in ("step_times", "step_values"):
+            values = getattr(self, key)
+            if not isinstance(values, (list, tuple)):
+                raise ValueError(f"load.{key}: must be a list of numbers, got {values!r}")
+            for k, v in enumerate(values):
+                number("load", f"{key}[{k}]", v)
+            object.__setattr__(self, key, tuple(float(v) for v in values))
+        if len(self.step_times) != len(self.step_values):
+            raise ValueError(f"load.step_values: need one value per step time "
+                             f"({len(self.step_times)}), got {len(self.step_values)}")
+        for k in range(1, len(self.step_times)):
+            if not self.step_times[k] > self.step_times[k - 1]:
+                raise ValueError(f"load.step_times: must be increasing, got {list(self.step_times)}")
+
+    @classmethod
+    def from_dict(cls, section: dict) -> "LoadParams":
+        reject_unknown("load", section, cls)
+        if "kind" in section:
+            raise ValueError("load.kind: unknown key")
+        return cls(**section)
+
+    def pack(self) -> np.ndarray:
+        block = np.zeros(4)
+        block[L.P_LOAD_CONST - L.LOAD] = self.constant
+        block[L.P_LOAD_VISC - L.LOAD] = self.viscous
+        block[L.P_LOAD_QUAD - L.LOAD] = self.quadratic
+        block[L.P_NSTEPS - L.LOAD] = len(self.step_times)
+        return block
+
+    def pack_steps(self) -> np.ndarray:
+        """Step times followed by the cumulative step torque from each time on."""
+        return np.concatenate([np.asarray(self.step_times, dtype=np.float64),
+                               np.cumsum(np.asarray(self.step_values, dtype=np.float64))])
+
+
+@njit(cache=True)
+def step_torque(p, t):
+    """[N m] the sum of the load steps that have occurred at time t (t >= step time)."""
+    n = int(p[L.P_NSTEPS])
+    value = 0.0
+    for k in range(n):
+        if t >= p[L.STEPS + k]:
+            value = p[L.STEPS + n + k]
+        else:
+            break
+    return value
+
+
+@njit(cache=True)
+def next_step_time(p, t):
+    """[s] the first load step time strictly after t (inf if none): a segment boundary."""
+    n = int(p[L.P_NSTEPS])
+    for k in range(n):
+        if p[L.STEPS + k] > t:
+            return p[L.STEPS + k]
+    return np.inf
+
+
+@njit(cache=True)
+def load_torque(p, steps_part, w):
+    """[N m] T_L for the step part of this segment and speed w [rad/s]."""
+    return p[L.P_LOAD_CONST] + steps_part + p[L.P_LOAD_VISC] * w + p[L.P_LOAD_QUAD] * w * abs(w)
+
+
+@njit(cache=True)
+def rotor_rates(p, w, torque_e, torque_l):
+    """(dw_M/dt [rad/s^2], dtheta_M/dt [rad/s]) under the rotor constraint of p."""
+    mode = p[L.P_ROTOR]
+    if mode == L.ROTOR_FREE:
+        return (torque_e - torque_l - p[L.P_B] * w) / p[L.P_J], w
+    if mode == L.ROTOR_LOCKED:
+        return 0.0, 0.0
+    return 0.0, w  # driven: w is held at driven_speed

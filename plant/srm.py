@@ -1,0 +1,349 @@
+"""Switched-reluctance motor (three decoupled phases) on an asymmetric half-bridge.
+
+Model of Loria et al. (papers/srm-loria-pi2d-sensorless.txt), phases j = 1, 2, 3:
+
+    L_j(theta) = l0 - l1 cos(n_r theta - (j-1) 2 pi/3)         [H]
+    K_j(theta) = dL_j/dtheta = n_r l1 sin(n_r theta - (j-1) 2 pi/3)   [H/rad]
+
+- flux_model = "linear", model (3):  L_j di_j/dt = u_j - K_j w i_j - r i_j,
+  T_e = sum 0.5 K_j i_j^2.
+- flux_model = "saturating", model (1)-(2), integrated on the flux linkage psi_j:
+  dpsi_j/dt = u_j - r i_j with psi_j = psi_s (1 - exp(-i_j f_j(theta))), f_j = L_j/psi_s
+  (so dpsi/di at i = 0 is L_j: the small-current limit is the linear model), inverted as
+  i_j = -(psi_s/L_j) log(1 - psi_j/psi_s).
+  Torque from the co-energy W'_j(i, theta) = int_0^i psi_j di
+      = psi_s (i - (1 - exp(-i f_j))/f_j),
+  T_j = dW'_j/dtheta at constant i = psi_s f_j'/f_j^2 (1 - exp(-x) - x exp(-x)), x = i f_j;
+  with f_j = L_j/psi_s this is K_j psi_s^2/L_j^2 (1 - exp(-x) - x exp(-x)), which tends to
+  0.5 K_j i^2 for small x. Here exp(-x) = 1 - psi/psi_s, so no exponential is needed.
+- Mechanics and load: `plant.mechanics` (J dw/dt = T_e - T_L - b w).
+
+Converter: asymmetric half-bridge per phase (`plant.converters.bridge_schedule`), levels
++v_dc, 0, -v_dc. The phase current is exactly >= 0: a phase whose current would cross zero
+is stopped at the crossing (root find on the RK4 step, `plant.integrate`), set to exactly
+zero there, and held at zero (its derivative and torque removed) while its voltage is <= 0.
+A held phase carries no current, so its terminal voltage, and its share of the mean applied
+voltage output, is 0.
+
+State x = [i_a, i_b, i_c, w_M, theta_M] (currents for both flux models; the saturating
+model converts to flux linkage at the start of a tick and back at its end).
+Kernels (docs/architecture.md "Plant kernels"): `step`, `step_voltages`, `measure`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from plant import layout as L
+from plant.converters import bridge_schedule, levels_at, mean_levels, next_edge
+from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, illinois_update, n_substeps,
+                             rk4_combine8, secant_point)
+from plant.mechanics import load_torque, next_step_time, rotor_rates, step_torque
+from plant.validate import choice, integer, number, reject_unknown
+
+STATE_NAMES = ("i_a", "i_b", "i_c", "w_M", "theta_M")
+OUTPUT_NAMES = ("u_a", "u_b", "u_c", "T_e", "T_L")   # tick means [V] [V] [V] [N m] [N m]
+FLUX_MODELS = ("linear", "saturating")
+
+# motor block of the packed array
+P_R = L.MOTOR + 0       # [ohm]
+P_L0 = L.MOTOR + 1      # [H]
+P_L1 = L.MOTOR + 2      # [H]
+P_NR = L.MOTOR + 3      # rotor poles
+P_PSIS = L.MOTOR + 4    # [Wb]
+P_FLUX = L.MOTOR + 5    # 0 linear, 1 saturating
+
+DEFAULT_H_MAX = 50e-6   # [s] longest RK4 sub-step (electrical time constants >= 2 ms)
+
+_COS120 = -0.5
+_SIN120 = math.sqrt(3.0) / 2.0
+_PSI_MARGIN = 1e-12     # psi/psi_s is kept below 1 - this inside RK4 stages
+_EVENT_ZERO = 1e-11     # [A] (or [Wb]) a current this close to zero is at the crossing
+
+
+@dataclass(frozen=True)
+class SrmParams:
+    """[motor] for kind = "srm": the paper's values as defaults."""
+
+    r: float = 5.0            # [ohm] phase resistance
+    l0: float = 0.030         # [H] mean phase inductance
+    l1: float = 0.020         # [H] inductance swing, 0 < l1 < l0
+    n_r: int = 8              # rotor poles
+    psi_s: float = 0.25       # [Wb] saturated flux linkage (saturating model)
+    flux_model: str = "linear"  # "linear" | "saturating"
+
+    def __post_init__(self):
+        number("motor", "r", self.r, lo=0.0)
+        number("motor", "l0", self.l0, lo=0.0, lo_open=True)
+        number("motor", "l1", self.l1, lo=0.0, lo_open=True)
+        if not self.l1 < self.l0:
+            raise ValueError(f"motor.l1: must be < motor.l0 ({self.l0}), got {self.l1}")
+        integer("motor", "n_r", self.n_r, lo=2)
+        number("motor", "psi_s", self.psi_s, lo=0.0, lo_open=True)
+        choice("motor", "flux_model", self.flux_model, FLUX_MODELS)
+
+    @classmethod
+    def from_dict(cls, section: dict) -> "SrmParams":
+        reject_unknown("motor", section, cls)
+        values = dict(section)
+        kind = values.pop("kind", "srm")
+        if kind != "srm":
+            raise ValueError(f"motor.kind: SrmParams needs 'srm', got {kind!r}")
+        return cls(**values)
+
+    def pack(self) -> np.ndarray:
+        block = np.zeros(8)
+        block[P_R] = self.r
+        block[P_L0] = self.l0
+        block[P_L1] = self.l1
+        block[P_NR] = self.n_r
+        block[P_PSIS] = self.psi_s
+        block[P_FLUX] = FLUX_MODELS.index(self.flux_model)
+        return block
+
+
+@njit(cache=True)
+def inductances(p, theta):
+    """((L_1, L_2, L_3) [H], (K_1, K_2, K_3) [H/rad]) at mechanical angle theta."""
+    l0 = p[P_L0]
+    l1 = p[P_L1]
+    nr = p[P_NR]
+    c = math.cos(nr * theta)
+    s = math.sin(nr * theta)
+    # cos(a - 2pi/3), cos(a - 4pi/3) and the sines, by rotating (c, s)
+    c2 = c * _COS120 + s * _SIN120
+    s2 = s * _COS120 - c * _SIN120
+    c3 = c * _COS120 - s * _SIN120
+    s3 = s * _COS120 + c * _SIN120
+    k = nr * l1
+    return (l0 - l1 * c, l0 - l1 * c2, l0 - l1 * c3), (k * s, k * s2, k * s3)
+
+
+@njit(cache=True)
+def _sat_current(psi, ind, psi_s):
+    """[A] current of a saturating phase with flux linkage psi [Wb] and inductance ind [H]."""
+    r = psi / psi_s
+    if r > 1.0 - _PSI_MARGIN:
+        r = 1.0 - _PSI_MARGIN
+    return -(psi_s / ind) * math.log1p(-r)
+
+
+@njit(cache=True)
+def _sat_flux(i, ind, psi_s):
+    """[Wb] psi = psi_s (1 - exp(-i L/psi_s))."""
+    return -psi_s * math.expm1(-i * ind / psi_s)
+
+
+@njit(cache=True)
+def _sat_torque(psi, i, ind, kk, psi_s):
+    """[N m] co-energy torque of one saturating phase (see the module docstring)."""
+    x = i * ind / psi_s
+    if x < 1e-4:
+        g = x * x * (0.5 - x * (1.0 / 3.0 - 0.125 * x))
+    else:
+        g = psi / psi_s - x * (1.0 - psi / psi_s)
+    return kk * psi_s * psi_s / (ind * ind) * g
+
+
+@njit(cache=True)
+def _rates(z, p, u0, u1, u2, c0, c1, c2, steps_part):
+    """Time derivative of z = (q_a, q_b, q_c, w, theta, int T_e, int T_L, 0).
+
+    q is the current (linear model) or the flux linkage (saturating model); c0..c2 are 1.0
+    for a conducting phase and 0.0 for a phase held at zero current.
+    """
+    w = z[3]
+    ind, kk = inductances(p, z[4])
+    r = p[P_R]
+    if p[P_FLUX] == 0.0:
+        i0 = z[0]
+        i1 = z[1]
+        i2 = z[2]
+        d0 = c0 * (u0 - (r + kk[0] * w) * i0) / ind[0]
+        d1 = c1 * (u1 - (r + kk[1] * w) * i1) / ind[1]
+        d2 = c2 * (u2 - (r + kk[2] * w) * i2) / ind[2]
+        te = c0 * 0.5 * kk[0] * i0 * i0 + c1 * 0.5 * kk[1] * i1 * i1 + c2 * 0.5 * kk[2] * i2 * i2
+    else:
+        psi_s = p[P_PSIS]
+        i0 = _sat_current(z[0], ind[0], psi_s)
+        i1 = _sat_current(z[1], ind[1], psi_s)
+        i2 = _sat_current(z[2], ind[2], psi_s)
+        d0 = c0 * (u0 - r * i0)
+        d1 = c1 * (u1 - r * i1)
+        d2 = c2 * (u2 - r * i2)
+        te = (c0 * _sat_torque(z[0], i0, ind[0], kk[0], psi_s)
+              + c1 * _sat_torque(z[1], i1, ind[1], kk[1], psi_s)
+              + c2 * _sat_torque(z[2], i2, ind[2], kk[2], psi_s))
+    tl = load_torque(p, steps_part, w)
+    dw, dth = rotor_rates(p, w, te, tl)
+    return (d0, d1, d2, dw, dth, te, tl, 0.0)
+
+
+@njit(cache=True)
+def _rk4(z, h, p, u0, u1, u2, c0, c1, c2, steps_part):
+    k1 = _rates(z, p, u0, u1, u2, c0, c1, c2, steps_part)
+    k2 = _rates(axpy8(z, 0.5 * h, k1), p, u0, u1, u2, c0, c1, c2, steps_part)
+    k3 = _rates(axpy8(z, 0.5 * h, k2), p, u0, u1, u2, c0, c1, c2, steps_part)
+    k4 = _rates(axpy8(z, h, k3), p, u0, u1, u2, c0, c1, c2, steps_part)
+    return rk4_combine8(z, h, k1, k2, k3, k4)
+
+
+@njit(cache=True)
+def _with_zero(z, j):
+    """z with phase j's current (or flux) set to exactly zero."""
+    return (0.0 if j == 0 else z[0], 0.0 if j == 1 else z[1], 0.0 if j == 2 else z[2],
+            z[3], z[4], z[5], z[6], z[7])
+
+
+@njit(cache=True)
+def _crossing_time(z, h, j, p, u0, u1, u2, c0, c1, c2, steps_part, g_hi):
+    """[s] the time in (0, h) where phase j's RK4 current reaches zero (Illinois method)."""
+    h_lo = 0.0
+    g_lo = z[j]
+    h_hi = h
+    side = 0
+    for _ in range(ROOT_MAX_ITER):
+        if h_hi - h_lo <= ROOT_TOL * h:
+            break
+        h_new = secant_point(h_lo, g_lo, h_hi, g_hi)
+        g_new = _rk4(z, h_new, p, u0, u1, u2, c0, c1, c2, steps_part)[j]
+        if abs(g_new) <= _EVENT_ZERO:
+            return h_new
+        h_lo, g_lo, h_hi, g_hi, side = illinois_update(h_lo, g_lo, h_hi, g_hi, h_new, g_new, side)
+    return secant_point(h_lo, g_lo, h_hi, g_hi)
+
+
+@njit(cache=True)
+def _segment(z, p, u, length, steps_part, acc0, acc1, acc2):
+    """Advance z over one segment of constant levels u; acc_j += u_j * conducting time."""
+    u0, u1, u2 = u
+    # a phase at zero current with a non-positive voltage stays at zero (diodes block)
+    c0 = 0.0 if (z[0] <= 0.0 and u0 <= 0.0) else 1.0
+    c1 = 0.0 if (z[1] <= 0.0 and u1 <= 0.0) else 1.0
+    c2 = 0.0 if (z[2] <= 0.0 and u2 <= 0.0) else 1.0
+    n = n_substeps(length, p[L.P_HMAX])
+    h = length / n
+    for _ in range(n):
+        remaining = h
+        while remaining > 0.0:
+            z1 = _rk4(z, remaining, p, u0, u1, u2, c0, c1, c2, steps_part)
+            # the first phase to cross zero within this (rest of a) sub-step, if any
+            h_event = remaining
+            j_event = -1
+            for j in range(3):
+                conducting = c0 if j == 0 else (c1 if j == 1 else c2)
+                if conducting == 1.0 and z1[j] < 0.0:
+                    hj = _crossing_time(z, remaining, j, p, u0, u1, u2, c0, c1, c2,
+                                        steps_part, z1[j])
+                    if hj < h_event or j_event < 0:
+                        h_event = hj
+                        j_event = j
+            if j_event < 0:
+                acc0 += c0 * u0 * remaining
+                acc1 += c1 * u1 * remaining
+                acc2 += c2 * u2 * remaining
+                z = z1
+                break
+            z = _with_zero(_rk4(z, h_event, p, u0, u1, u2, c0, c1, c2, steps_part), j_event)
+            acc0 += c0 * u0 * h_event
+            acc1 += c1 * u1 * h_event
+            acc2 += c2 * u2 * h_event
+            if j_event == 0:
+                c0 = 0.0 if u0 <= 0.0 else 1.0
+            elif j_event == 1:
+                c1 = 0.0 if u1 <= 0.0 else 1.0
+            else:
+                c2 = 0.0 if u2 <= 0.0 else 1.0
+            remaining -= h_event
+    return z, acc0, acc1, acc2
+
+
+@njit(cache=True)
+def _advance(x, p, a, b, v_in, v_out, t, ts, y):
+    """Integrate [t, t+ts] under the per-phase schedule (a, b, v_in, v_out), see converters."""
+    mode = p[L.P_ROTOR]
+    if mode == L.ROTOR_LOCKED:
+        x[3] = 0.0
+    elif mode == L.ROTOR_DRIVEN:
+        x[3] = p[L.P_DRIVEN_SPEED]
+    saturating = p[P_FLUX] != 0.0
+    psi_s = p[P_PSIS]
+    if saturating:
+        ind, _ = inductances(p, x[4])
+        z = (_sat_flux(x[0], ind[0], psi_s), _sat_flux(x[1], ind[1], psi_s),
+             _sat_flux(x[2], ind[2], psi_s), x[3], x[4], 0.0, 0.0, 0.0)
+    else:
+        z = (x[0], x[1], x[2], x[3], x[4], 0.0, 0.0, 0.0)
+    acc0 = 0.0
+    acc1 = 0.0
+    acc2 = 0.0
+    tau = 0.0
+    while tau < ts:
+        nxt = next_edge(tau, a, b, ts)
+        t_load = next_step_time(p, t + tau) - t
+        if t_load < nxt:
+            nxt = t_load
+        if nxt - tau <= 1e-15 * ts:   # a load step on (rounding of) the current instant
+            nxt = next_edge(tau, a, b, ts)
+        mid = 0.5 * (tau + nxt)
+        u = levels_at(mid, a, b, v_in, v_out)
+        z, acc0, acc1, acc2 = _segment(z, p, u, nxt - tau, step_torque(p, t + mid), acc0, acc1, acc2)
+        tau = nxt
+    if saturating:
+        ind, _ = inductances(p, z[4])
+        x[0] = _sat_current(z[0], ind[0], psi_s) if z[0] > 0.0 else 0.0
+        x[1] = _sat_current(z[1], ind[1], psi_s) if z[1] > 0.0 else 0.0
+        x[2] = _sat_current(z[2], ind[2], psi_s) if z[2] > 0.0 else 0.0
+    else:
+        x[0] = z[0]
+        x[1] = z[1]
+        x[2] = z[2]
+    x[3] = z[3]
+    x[4] = z[4]
+    y[0] = acc0 / ts
+    y[1] = acc1 / ts
+    y[2] = acc2 / ts
+    y[3] = z[5] / ts
+    y[4] = z[6] / ts
+
+
+@njit(cache=True)
+def step(x, p, gate, t, ts, y):
+    """Advance x in place from t to t+ts under gate (int32[4]); tick means into y."""
+    a, b, v_in, v_out = bridge_schedule(gate, p, ts)
+    if p[L.P_MODEL] == L.MODEL_AVERAGE:
+        v_in = mean_levels(a, b, v_in, v_out, ts)
+        v_out = v_in
+        a = (0.0, 0.0, 0.0)
+        b = a
+    _advance(x, p, a, b, v_in, v_out, t, ts, y)
+
+
+@njit(cache=True)
+def step_voltages(x, p, u, t, ts, y):
+    """Advance x from t to t+ts with phase voltages u (float64[3], [V]) held constant.
+
+    An ideal voltage source behind the bridge's diodes: the current still cannot go
+    negative. For open-loop studies (`plant.openloop`).
+    """
+    z = (0.0, 0.0, 0.0)
+    levels = (u[0], u[1], u[2])
+    _advance(x, p, z, z, levels, levels, t, ts, y)
+
+
+@njit(cache=True)
+def measure(x, p, m):
+    """m = [i_a, i_b, i_c, v_dc, theta_M] at the sampling instant."""
+    m[0] = x[0]
+    m[1] = x[1]
+    m[2] = x[2]
+    m[3] = p[L.P_VDC]
+    m[4] = x[4]
+
+
+def initial_state(mechanics) -> np.ndarray:
+    """x at t = 0: no current, the rotor at theta0 (and at the driven speed if driven)."""
+    return np.array([0.0, 0.0, 0.0, mechanics.initial_speed(), mechanics.theta0])

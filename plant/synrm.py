@@ -1,0 +1,362 @@
+"""Synchronous reluctance motor on a two-level three-phase inverter.
+
+Model of Liu et al. (papers/synrm-liu-reduced-switching.txt) eqs (1)-(7), with viscous
+friction (`plant.mechanics`):
+
+    L_d di_d/dt = v_d - r_s i_d + w_e L_q i_q
+    L_q di_q/dt = v_q - r_s i_q - w_e L_d i_d
+    T_e = 3/2 (p0/2) (L_d - L_q) i_d i_q,   w_e = (p0/2) w_M,   theta_e = (p0/2) theta_M
+
+Park transform: ONE standard amplitude-invariant transform, d axis along theta_e (the
+paper's eq. (9), with sin for d and cos for q, is this one turned by 90 degrees: not used).
+
+    x_d =  2/3 [x_a cos(th) + x_b cos(th - 2pi/3) + x_c cos(th + 2pi/3)] =  x_al cos th + x_be sin th
+    x_q = -2/3 [x_a sin(th) + x_b sin(th - 2pi/3) + x_c sin(th + 2pi/3)] = -x_al sin th + x_be cos th
+    x_a = x_d cos(th) - x_q sin(th),  x_b, x_c likewise with th - 2pi/3, th + 2pi/3
+    (alpha-beta: x_al = 2/3 (x_a - (x_b + x_c)/2), x_be = (x_b - x_c)/sqrt(3); th = theta_e)
+
+so a phase-a current peak I gives i_d = I at theta_e = 0, and the power is
+3/2 (v_d i_d + v_q i_q).
+
+Inverter (`plant.converters.inverter_schedule`): leg-to-negative-rail voltages 0 or v_dc,
+the phase voltages are the legs minus their mean (isolated neutral). In a segment the
+stator-frame voltage (v_al, v_be) is constant; v_dq turns with theta_e inside RK4.
+All switches off (enable clear): the legs follow the diodes: leg x at 0 while i_x > 0 and
+at v_dc while i_x < 0. The first phase current to reach zero is stopped at its crossing
+(root find) and held at zero: the other two carry +i and -i, and the open leg floats at
+the voltage that keeps its current zero (solved in the derivative); when that pair current
+reaches zero too, the machine (no magnet) stays at zero current. The open leg's voltage is
+not checked against the rails (its diode could conduct again at high speed): a known
+simplification of the switch-off transient.
+
+State x = [i_d, i_q, w_M, theta_M]. Kernels: `step`, `step_voltages`, `measure`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from plant import layout as L
+from plant.converters import inverter_schedule, levels_at, mean_levels, next_edge
+from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, illinois_update, n_substeps,
+                             rk4_combine8, secant_point)
+from plant.mechanics import load_torque, next_step_time, rotor_rates, step_torque
+from plant.validate import integer, number, reject_unknown
+
+STATE_NAMES = ("i_d", "i_q", "w_M", "theta_M")
+# tick means [V] x3, [N m] x2, end-of-tick currents [A] x2, tick means [V] x2
+OUTPUT_NAMES = ("u_a", "u_b", "u_c", "T_e", "T_L", "i_d", "i_q", "u_d", "u_q")
+
+P_RS = L.MOTOR + 0   # [ohm]
+P_LD = L.MOTOR + 1   # [H]
+P_LQ = L.MOTOR + 2   # [H]
+P_P0 = L.MOTOR + 3   # poles
+
+DEFAULT_H_MAX = 50e-6  # [s] longest RK4 sub-step (L_q/r_s = 34 ms)
+
+_TWO_PI_3 = 2.0 * math.pi / 3.0
+_SQRT3 = math.sqrt(3.0)
+_OPEN_TOL = 1e-9       # relative: a phase current this small is the held-open phase
+
+
+@dataclass(frozen=True)
+class SynrmParams:
+    """[motor] for kind = "synrm": the paper's values as defaults."""
+
+    r_s: float = 2.0       # [ohm] stator resistance
+    l_d: float = 0.148     # [H] d-axis inductance
+    l_q: float = 0.0672    # [H] q-axis inductance
+    p0: int = 4            # poles (even)
+
+    def __post_init__(self):
+        number("motor", "r_s", self.r_s, lo=0.0)
+        number("motor", "l_d", self.l_d, lo=0.0, lo_open=True)
+        number("motor", "l_q", self.l_q, lo=0.0, lo_open=True)
+        integer("motor", "p0", self.p0, lo=2)
+        if self.p0 % 2:
+            raise ValueError(f"motor.p0: must be an even number of poles, got {self.p0}")
+
+    @classmethod
+    def from_dict(cls, section: dict) -> "SynrmParams":
+        reject_unknown("motor", section, cls)
+        values = dict(section)
+        kind = values.pop("kind", "synrm")
+        if kind != "synrm":
+            raise ValueError(f"motor.kind: SynrmParams needs 'synrm', got {kind!r}")
+        return cls(**values)
+
+    def pack(self) -> np.ndarray:
+        block = np.zeros(8)
+        block[P_RS] = self.r_s
+        block[P_LD] = self.l_d
+        block[P_LQ] = self.l_q
+        block[P_P0] = self.p0
+        return block
+
+
+@njit(cache=True)
+def phase_currents(i_d, i_q, theta_e):
+    """(i_a, i_b, i_c) [A] by the inverse Park transform."""
+    ia = i_d * math.cos(theta_e) - i_q * math.sin(theta_e)
+    ib = i_d * math.cos(theta_e - _TWO_PI_3) - i_q * math.sin(theta_e - _TWO_PI_3)
+    ic = i_d * math.cos(theta_e + _TWO_PI_3) - i_q * math.sin(theta_e + _TWO_PI_3)
+    return ia, ib, ic
+
+
+@njit(cache=True)
+def _rates(z, p, v_al, v_be, open_phase, steps_part):
+    """Derivative of z = (i_d, i_q, w, theta, int T_e, int T_L, int v_d, int v_q).
+
+    open_phase = -1: (v_al, v_be) is the applied voltage. 0..2: that phase is held open at
+    zero current; its leg voltage lam (floating) is solved so that d i_open/dt = 0 and added
+    to (v_al, v_be), which then holds the other two legs' contribution.
+    """
+    i_d = z[0]
+    i_q = z[1]
+    w = z[2]
+    pp = 0.5 * p[P_P0]
+    th = pp * z[3]
+    w_e = pp * w
+    c = math.cos(th)
+    s = math.sin(th)
+    v_d = v_al * c + v_be * s
+    v_q = -v_al * s + v_be * c
+    rs = p[P_RS]
+    ld = p[P_LD]
+    lq = p[P_LQ]
+    if open_phase >= 0:
+        ang = th - open_phase * _TWO_PI_3
+        co = math.cos(ang)
+        so = math.sin(ang)
+        g_d = (2.0 / 3.0) * co
+        g_q = -(2.0 / 3.0) * so
+        free = (co * (v_d - rs * i_d + w_e * lq * i_q) / ld
+                - so * (v_q - rs * i_q - w_e * ld * i_d) / lq
+                - w_e * (i_d * so + i_q * co))
+        lam = -free / (co * g_d / ld - so * g_q / lq)
+        v_d += lam * g_d
+        v_q += lam * g_q
+    did = (v_d - rs * i_d + w_e * lq * i_q) / ld
+    diq = (v_q - rs * i_q - w_e * ld * i_d) / lq
+    te = 1.5 * pp * (ld - lq) * i_d * i_q
+    tl = load_torque(p, steps_part, w)
+    dw, dth = rotor_rates(p, w, te, tl)
+    return (did, diq, dw, dth, te, tl, v_d, v_q)
+
+
+@njit(cache=True)
+def _rk4(z, h, p, v_al, v_be, open_phase, steps_part):
+    k1 = _rates(z, p, v_al, v_be, open_phase, steps_part)
+    k2 = _rates(axpy8(z, 0.5 * h, k1), p, v_al, v_be, open_phase, steps_part)
+    k3 = _rates(axpy8(z, 0.5 * h, k2), p, v_al, v_be, open_phase, steps_part)
+    k4 = _rates(axpy8(z, h, k3), p, v_al, v_be, open_phase, steps_part)
+    return rk4_combine8(z, h, k1, k2, k3, k4)
+
+
+@njit(cache=True)
+def _alpha_beta(l0, l1, l2):
+    """Stator-frame voltage (v_al, v_be) [V] of three leg voltages (common mode drops)."""
+    return (2.0 / 3.0) * (l0 - 0.5 * (l1 + l2)), (l1 - l2) / _SQRT3
+
+
+@njit(cache=True)
+def _segment(z, p, v_al, v_be, length, steps_part):
+    n = n_substeps(length, p[L.P_HMAX])
+    h = length / n
+    for _ in range(n):
+        z = _rk4(z, h, p, v_al, v_be, -1, steps_part)
+    return z
+
+
+@njit(cache=True)
+def _phase_current(z, p, x):
+    th = 0.5 * p[P_P0] * z[3] - x * _TWO_PI_3
+    return z[0] * math.cos(th) - z[1] * math.sin(th)
+
+
+@njit(cache=True)
+def _diode_config(z, p):
+    """(open phase or -1, leg levels) of the diode-conducting inverter in state z.
+
+    open = 3 means no current at all. Levels: 0 for a positive phase current, v_dc for a
+    negative one, 0 for the open phase (its floating voltage is solved in `_rates`).
+    """
+    vdc = p[L.P_VDC]
+    mag = abs(z[0]) + abs(z[1])
+    if mag == 0.0:
+        return 3, 0.0, 0.0, 0.0
+    i0 = _phase_current(z, p, 0)
+    i1 = _phase_current(z, p, 1)
+    i2 = _phase_current(z, p, 2)
+    open_phase = -1
+    small = _OPEN_TOL * mag
+    if abs(i0) <= small:
+        open_phase = 0
+    elif abs(i1) <= small:
+        open_phase = 1
+    elif abs(i2) <= small:
+        open_phase = 2
+    l0 = 0.0 if (i0 > 0.0 or open_phase == 0) else vdc
+    l1 = 0.0 if (i1 > 0.0 or open_phase == 1) else vdc
+    l2 = 0.0 if (i2 > 0.0 or open_phase == 2) else vdc
+    return open_phase, l0, l1, l2
+
+
+@njit(cache=True)
+def _diode_segment(z, p, length, steps_part):
+    """Advance z over `length` with every switch off: diode conduction with zero stops."""
+    n = n_substeps(length, p[L.P_HMAX])
+    h = length / n
+    for _ in range(n):
+        remaining = h
+        while remaining > 0.0:
+            open_phase, l0, l1, l2 = _diode_config(z, p)
+            if open_phase == 3:
+                # no current and no magnet: the currents stay zero; the rotor coasts
+                z = _rk4(z, remaining, p, 0.0, 0.0, -1, steps_part)
+                z = (0.0, 0.0, z[2], z[3], z[4], z[5], 0.0, 0.0)
+                break
+            v_al, v_be = _alpha_beta(l0, l1, l2)
+            z1 = _rk4(z, remaining, p, v_al, v_be, open_phase, steps_part)
+            # a conducting phase whose current changes sign ends the configuration
+            j_event = -1
+            for x in range(3):
+                if x != open_phase:
+                    if _phase_current(z, p, x) * _phase_current(z1, p, x) < 0.0:
+                        j_event = x
+                        break
+            if j_event < 0:
+                z = z1
+                break
+            g0 = _phase_current(z, p, j_event)
+            sign = 1.0 if g0 > 0.0 else -1.0
+            h_lo = 0.0
+            g_lo = sign * g0
+            h_hi = remaining
+            g_hi = sign * _phase_current(z1, p, j_event)
+            side = 0
+            for _ in range(ROOT_MAX_ITER):
+                if h_hi - h_lo <= ROOT_TOL * remaining:
+                    break
+                h_new = secant_point(h_lo, g_lo, h_hi, g_hi)
+                g_new = sign * _phase_current(_rk4(z, h_new, p, v_al, v_be, open_phase, steps_part),
+                                              p, j_event)
+                if g_new == 0.0:
+                    h_lo = h_new
+                    h_hi = h_new
+                    break
+                h_lo, g_lo, h_hi, g_hi, side = illinois_update(h_lo, g_lo, h_hi, g_hi, h_new, g_new, side)
+            h_event = secant_point(h_lo, g_lo, h_hi, g_hi) if h_hi > h_lo else h_lo
+            z = _rk4(z, h_event, p, v_al, v_be, open_phase, steps_part)
+            if open_phase >= 0:
+                # the pair current reached zero: all three are zero now
+                z = (0.0, 0.0, z[2], z[3], z[4], z[5], z[6], z[7])
+            else:
+                # remove the residual of the crossing phase exactly (projection along it)
+                th = 0.5 * p[P_P0] * z[3] - j_event * _TWO_PI_3
+                ij = z[0] * math.cos(th) - z[1] * math.sin(th)
+                z = (z[0] - ij * math.cos(th), z[1] + ij * math.sin(th),
+                     z[2], z[3], z[4], z[5], z[6], z[7])
+            remaining -= h_event
+    return z
+
+
+@njit(cache=True)
+def _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y):
+    mode = p[L.P_ROTOR]
+    if mode == L.ROTOR_LOCKED:
+        x[2] = 0.0
+    elif mode == L.ROTOR_DRIVEN:
+        x[2] = p[L.P_DRIVEN_SPEED]
+    z = (x[0], x[1], x[2], x[3], 0.0, 0.0, 0.0, 0.0)
+    acc0 = 0.0
+    acc1 = 0.0
+    acc2 = 0.0
+    tau = 0.0
+    while tau < ts:
+        nxt = next_edge(tau, a, b, ts)
+        t_load = next_step_time(p, t + tau) - t
+        if t_load < nxt:
+            nxt = t_load
+        if nxt - tau <= 1e-15 * ts:
+            nxt = next_edge(tau, a, b, ts)
+        mid = 0.5 * (tau + nxt)
+        steps_part = step_torque(p, t + mid)
+        length = nxt - tau
+        if diodes:
+            ia0, ib0, ic0 = phase_currents(z[0], z[1], 0.5 * p[P_P0] * z[3])
+            vd0 = z[6]
+            vq0 = z[7]
+            z = _diode_segment(z, p, length, steps_part)
+            # mean phase voltage: v_abc from the tick's integral of v_dq is not separable
+            # per phase here; use the inverse Park of the segment's mean v_dq at mid-angle
+            th = 0.5 * p[P_P0] * z[3]
+            ud = (z[6] - vd0) / length
+            uq = (z[7] - vq0) / length
+            ua, ub, uc = phase_currents(ud, uq, th)
+        else:
+            l0, l1, l2 = levels_at(mid, a, b, v_in, v_out)
+            common = (l0 + l1 + l2) / 3.0
+            ua = l0 - common
+            ub = l1 - common
+            uc = l2 - common
+            v_al, v_be = _alpha_beta(l0, l1, l2)
+            z = _segment(z, p, v_al, v_be, length, steps_part)
+        acc0 += ua * length
+        acc1 += ub * length
+        acc2 += uc * length
+        tau = nxt
+    x[0] = z[0]
+    x[1] = z[1]
+    x[2] = z[2]
+    x[3] = z[3]
+    y[0] = acc0 / ts
+    y[1] = acc1 / ts
+    y[2] = acc2 / ts
+    y[3] = z[4] / ts
+    y[4] = z[5] / ts
+    y[5] = z[0]
+    y[6] = z[1]
+    y[7] = z[6] / ts
+    y[8] = z[7] / ts
+
+
+@njit(cache=True)
+def step(x, p, gate, t, ts, y):
+    """Advance x in place from t to t+ts under gate (int32[4]); tick outputs into y."""
+    a, b, v_in, v_out, diodes = inverter_schedule(gate, p, ts)
+    if p[L.P_MODEL] == L.MODEL_AVERAGE and not diodes:
+        v_in = mean_levels(a, b, v_in, v_out, ts)
+        v_out = v_in
+        a = (0.0, 0.0, 0.0)
+        b = a
+    _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y)
+
+
+@njit(cache=True)
+def step_voltages(x, p, u, t, ts, y):
+    """Advance x from t to t+ts with phase voltages u (float64[3], [V]) held constant.
+
+    An ideal source on the isolated neutral: the mean of u drops out.
+    """
+    z = (0.0, 0.0, 0.0)
+    levels = (u[0], u[1], u[2])
+    _advance(x, p, z, z, levels, levels, False, t, ts, y)
+
+
+@njit(cache=True)
+def measure(x, p, m):
+    """m = [i_a, i_b, i_c, v_dc, theta_M] at the sampling instant."""
+    ia, ib, ic = phase_currents(x[0], x[1], 0.5 * p[P_P0] * x[3])
+    m[0] = ia
+    m[1] = ib
+    m[2] = ic
+    m[3] = p[L.P_VDC]
+    m[4] = x[3]
+
+
+def initial_state(mechanics) -> np.ndarray:
+    return np.array([0.0, 0.0, mechanics.initial_speed(), mechanics.theta0])

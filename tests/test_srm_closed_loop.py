@@ -1,0 +1,103 @@
+"""Closed-loop tests of the SRM PI2D drive (issue 4, must-show 1-3) on the in-process runner.
+
+Every bound is measured on the plant's true signals (`w_M`, the recorded applied phase
+voltages), never on the firmware's estimate. Each run is 2 s of simulated time.
+
+- srm-loria and srm-loria-100v, each with the average and the switching-resolved converter
+  and the linear and the saturating flux model: speed error RMS <= 0.05 rad/s over
+  0.5-1.2 s (no load), |error| <= 6 rad/s from 0.5 s to the end (1 N m step at 1.2 s), and
+  back within 1 rad/s no later than 50 ms after the step;
+- srm-loria-100v: no applied phase voltage beyond 100 V; srm-loria: the firmware's demand
+  never reaches the bus voltage (unsaturated means unclipped);
+- srm-loria-paper-gains: diverges unsaturated, limit cycle above 10 rad/s at 100 V.
+"""
+import numpy as np
+import pytest
+
+from hil.nodes.inprocess import run
+from hil.scenario import load_scenario
+
+LOAD_STEP = 1.2  # [s]
+VARIANTS = [(m, f) for m in ("average", "switching") for f in ("linear", "saturating")]
+_RUNS = {}
+
+
+def signals(name, *overrides):
+    key = (name,) + overrides
+    if key not in _RUNS:
+        _RUNS[key] = run(load_scenario(name, list(overrides)), record_frames=False).signals
+    return _RUNS[key]
+
+
+def speed_figures(s):
+    """(no-load error RMS, largest error from 0.5 s, recovery time after the step) [rad/s, s]."""
+    t, error = s["t"], s["w_M"] - s["ref"]
+    no_load = (t >= 0.5) & (t < LOAD_STEP)
+    rms = float(np.sqrt(np.mean(error[no_load] ** 2)))
+    largest = float(np.max(np.abs(error[t >= 0.5])))
+    outside = np.nonzero((t >= LOAD_STEP) & (np.abs(error) > 1.0))[0]
+    recovery = float(t[outside[-1]] + s["t"][1] - LOAD_STEP) if outside.size else 0.0
+    return rms, largest, recovery
+
+
+def phase_voltages(s):
+    return np.stack([s["u_a"], s["u_b"], s["u_c"]])
+
+
+@pytest.mark.parametrize("model, flux", VARIANTS)
+@pytest.mark.parametrize("name", ["srm-loria", "srm-loria-100v"])
+def test_speed_tracking_and_load_step(name, model, flux):
+    s = signals(name, f"converter.model={model}", f"motor.flux_model={flux}")
+    rms, largest, recovery = speed_figures(s)
+    print(f"{name} {model} {flux}: rms {rms:.4f} rad/s, max {largest:.2f} rad/s, "
+          f"recovered in {recovery * 1e3:.1f} ms")
+    assert rms <= 0.05
+    assert largest <= 6.0
+    assert recovery <= 0.050
+    # the step did hit: the load is real and the loop had to work
+    assert largest > 1.0 and np.max(s["T_L"]) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("model, flux", VARIANTS)
+def test_100v_case_never_applies_more_than_100v(model, flux):
+    scenario = load_scenario("srm-loria-100v", [f"converter.model={model}", f"motor.flux_model={flux}"])
+    assert scenario.section("converter")["v_dc"] == 100.0
+    s = signals("srm-loria-100v", f"converter.model={model}", f"motor.flux_model={flux}")
+    u = phase_voltages(s)
+    assert np.max(np.abs(u)) <= 100.0 + 1e-9
+    # ... and the limit is active: the firmware asked for more than it got
+    demand = np.stack([s["fw_u_ref_a"], s["fw_u_ref_b"], s["fw_u_ref_c"]])
+    assert np.max(np.abs(demand)) > 150.0
+
+
+def test_unsaturated_case_is_never_clipped():
+    s = signals("srm-loria", "converter.model=average", "motor.flux_model=linear")
+    v_dc = load_scenario("srm-loria").section("converter")["v_dc"]
+    demand = np.stack([s["fw_u_ref_a"], s["fw_u_ref_b"], s["fw_u_ref_c"]])
+    assert np.max(np.abs(demand)) < 0.9 * v_dc
+
+
+def test_paper_gains_diverge_unsaturated():
+    """PAPERS-NOTES: 'unsaturated, the loop diverges within about 10 ms'. Here the current
+    loop (k_px Ts/L = 4 to 7, delayed) grows at once and T_d runs into its limit within
+    20 ms; only the bus and the T_d limit bound it."""
+    s = signals("srm-loria-paper-gains")
+    t = s["t"]
+    t_d_max = load_scenario("srm-loria-paper-gains").section("firmware")["td_max"]
+    first_at_limit = t[np.argmax(np.abs(s["fw_T_d"]) >= 0.999 * t_d_max)]
+    assert 0.0 < first_at_limit < 0.020
+    demand = np.max(np.abs(np.stack([s["fw_u_ref_a"], s["fw_u_ref_b"], s["fw_u_ref_c"]])), axis=0)
+    assert np.max(demand[t < 0.020]) > 10 * 600.0
+    rms, largest, _ = speed_figures(s)
+    assert largest > 10.0 and rms > 1.0
+
+
+def test_paper_gains_limit_cycle_at_100v():
+    s = signals("srm-loria-paper-gains", "converter.v_dc=100.0", "firmware.delta=100.0",
+                "sensors.adc_vdc_range=200.0")
+    assert np.max(np.abs(phase_voltages(s))) <= 100.0 + 1e-9
+    t, error = s["t"], np.abs(s["w_M"] - s["ref"])
+    # a sustained oscillation: errors above 10 rad/s in most 100 ms windows after 0.5 s
+    windows = [error[(t >= a) & (t < a + 0.1)].max() for a in np.arange(0.5, 2.0, 0.1)]
+    assert sum(w > 10.0 for w in windows) >= len(windows) // 2
+    assert min(windows) > 3.0  # it never settles
