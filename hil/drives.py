@@ -22,7 +22,21 @@ def firmware_names() -> list[str]:
 
 
 def firmware_for(name: str) -> Firmware:
-    """The Firmware called `name`; ValueError naming the known ones otherwise."""
+    """The Firmware called `name`; ValueError naming the known ones otherwise.
+
+    Besides the shipped names, `name` may be "package.module:ATTRIBUTE", a user's own
+    Firmware object on the Python path (so a user's firmware runs in every node process,
+    as the shipped ones do)."""
+    if ":" in name:
+        module_name, _, attr = name.partition(":")
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as exc:
+            raise ValueError(f"firmware.name: cannot import {module_name!r} ({exc})") from None
+        firmware = getattr(module, attr, None)
+        if not isinstance(firmware, Firmware):
+            raise ValueError(f"firmware.name: {name!r} is not a firmware.program.Firmware")
+        return firmware
     if name not in _FIRMWARE_MODULES:
         raise ValueError(f"firmware.name: unknown firmware {name!r} (known: {', '.join(firmware_names())})")
     module = importlib.import_module(_FIRMWARE_MODULES[name])

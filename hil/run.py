@@ -143,7 +143,9 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
     stats = None
     wall0 = time.perf_counter()
     try:
-        bus, _ = open_bus(spec)
+        # the host is off the lock-step's critical path: it sleeps instead of spinning,
+        # leaving both cores to the plant and firmware nodes
+        bus, _ = open_bus(spec, local_options={"busy_poll": 0.0})
         if concrete.transport == "virtual":
             _start_threads(scenario, bus_spec=spec, parts=parts, ticks=ticks, options=options,
                            fw_node=fw_node, plant_node=plant_node)

@@ -171,8 +171,11 @@ def open_spec_args(spec: str | BusSpec) -> tuple[str, str]:
     return concrete.interface, concrete.channel
 
 
-def open_bus(spec: str | BusSpec, *, receive_own_messages: bool = False, fd: bool = True) -> tuple[can.BusABC, str]:
-    """Open the bus `spec` names with python-can; return it and a one-line description."""
+def open_bus(spec: str | BusSpec, *, receive_own_messages: bool = False, fd: bool = True,
+             local_options: dict | None = None) -> tuple[can.BusABC, str]:
+    """Open the bus `spec` names with python-can; return it and a one-line description.
+
+    `local_options`: extra LocalBus arguments (e.g. busy_poll), used on the local bus only."""
     concrete, description = resolve_bus_spec(spec)
     if concrete.transport == "socketcan":
         if not has_socketcan():
@@ -183,7 +186,7 @@ def open_bus(spec: str | BusSpec, *, receive_own_messages: bool = False, fd: boo
                       receive_own_messages=receive_own_messages, fd=fd)
     elif concrete.transport == "local":
         bus = can.Bus(interface="hil_local", channel=concrete.channel,
-                      receive_own_messages=receive_own_messages, fd=fd)
+                      receive_own_messages=receive_own_messages, fd=fd, **(local_options or {}))
     else:
         bus = can.Bus(interface="virtual", channel=concrete.channel, receive_own_messages=receive_own_messages,
                       protocol=CanProtocol.CAN_FD if fd else CanProtocol.CAN_20)

@@ -83,9 +83,13 @@ def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
 
 def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink, *,
                   realtime: bool = False, timeout: float = 10.0,
-                  stop: threading.Event | None = None) -> NodeStats:
-    """Answer PlantSamples with GateCommands until tick `ticks - 1` (0: for ever)."""
+                  stop: threading.Event | None = None, after_tick=None) -> NodeStats:
+    """Answer PlantSamples with GateCommands until tick `ticks - 1` (0: for ever).
+
+    `after_tick(k, side)`, if given, is called after every tick (the real-time overrun
+    policy of hil.timing uses it; it may raise NodeError to stop the run)."""
     stats = NodeStats()
+    side.latest_only = realtime
     held = None  # a PlantSample waiting for its DriveCommand (lock-step)
     wall0 = time.perf_counter()
     last_frame = wall0
@@ -122,6 +126,8 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
             bus.send(_message(frames.DRIVE_STATUS_ID, side.status_buf))
         sink.add(side.probe[:len(sink.columns)])
         stats.ticks += 1
+        if after_tick is not None:
+            after_tick(k, side)
     stats.wall_time = time.perf_counter() - wall0
     sink.close()
     return stats

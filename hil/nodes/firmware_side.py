@@ -4,10 +4,10 @@ This is the drive's CAN driver and main loop, shared by every way of running fir
 (the in-process runner, the `hil firmware` bus node, replay): one implementation, so that
 they are bit-identical by construction.
 
-Per tick k (docs/architecture.md "Time"): `drive_command()` keeps the newest
-DriveCommand as pending; `plant_sample()` latches the pending command into the input
-registers on ticks k = 10 m (never between: a command that overtakes PlantSample(10 m - 1)
-on the bus must not act a tick early), writes PlantSample(k) into the input registers, runs
+Per tick k (docs/architecture.md "Time"): `drive_command()` keeps the DriveCommands
+received ahead of their millisecond (the host sends them ahead, see hil.nodes.host);
+`plant_sample()` latches DriveCommand(m) into the input registers at tick k = 10 m (in
+real time: the newest one received, if any), writes PlantSample(k) into the input registers, runs
 the firmware's `tick` (fast ISR, then the slow ones that are due) and packs GateCommand(k),
 plus DriveStatus(m) on ticks k = 10 m. In lock-step the node first waits until
 `command_ready(k)`: the pending command is DriveCommand(m) (alive counter m mod 256).
@@ -21,6 +21,7 @@ from firmware.program import Firmware
 from hil.wire import frames
 
 SLOW_DIVISOR = 10  # fast ticks per 1 kHz host period
+MAX_PENDING = 8    # DriveCommands kept ahead of their millisecond
 
 
 @njit(cache=True, nogil=True)
@@ -91,21 +92,31 @@ class FirmwareSide:
         self.gate_buf = np.zeros(frames.GATE_COMMAND_LEN, dtype=np.uint8)
         self.status_buf = np.zeros(frames.DRIVE_STATUS_LEN, dtype=np.uint8)
         self.status_alive = 0
-        self._pending = np.zeros(frames.DRIVE_COMMAND_LEN, dtype=np.uint8)
-        self._pending_alive = -1  # alive counter of the pending command, -1: none
+        self._pending: dict[int, np.ndarray] = {}  # alive counter -> DriveCommand bytes
+        self.latest_only = False  # real time: latch the newest command, do not wait
 
     def drive_command(self, data) -> int:
-        """Keep a DriveCommand until the next 1 kHz tick; returns its alive counter."""
-        arr = as_u8(data)
-        n = min(len(arr), frames.DRIVE_COMMAND_LEN)
-        self._pending[:] = 0
-        self._pending[:n] = arr[:n]
-        self._pending_alive = int(self._pending[6])
-        return self._pending_alive
+        """Keep a DriveCommand until its 1 kHz tick; returns its alive counter."""
+        arr = np.zeros(frames.DRIVE_COMMAND_LEN, dtype=np.uint8)
+        payload = as_u8(data)[:frames.DRIVE_COMMAND_LEN]
+        arr[:len(payload)] = payload
+        alive = int(arr[6])
+        self._pending[alive] = arr
+        if len(self._pending) > MAX_PENDING:
+            self._pending.pop(next(iter(self._pending)))
+        return alive
 
     def command_ready(self, k: int) -> bool:
         """True unless tick k is a 1 kHz tick still waiting for its DriveCommand(k/10)."""
-        return k % SLOW_DIVISOR != 0 or self._pending_alive == (k // SLOW_DIVISOR) & 0xFF
+        return k % SLOW_DIVISOR != 0 or ((k // SLOW_DIVISOR) & 0xFF) in self._pending
+
+    def _latch_command(self, k: int) -> None:
+        alive = (k // SLOW_DIVISOR) & 0xFF
+        command = self._pending.pop(alive, None)
+        if command is None and self.latest_only and self._pending:
+            command = self._pending.pop(next(reversed(self._pending)))
+        if command is not None:
+            _load_command(command, self.inputs)
 
     def plant_sample(self, data: np.ndarray) -> tuple[int, bool]:
         """Run tick k from PlantSample(k). Returns (k, status_sent).
@@ -115,9 +126,8 @@ class FirmwareSide:
         k = int(_load_sample(as_u8(data), self.inputs, self._codes))
         if k < 0:
             return k, False
-        if k % SLOW_DIVISOR == 0 and self._pending_alive >= 0:
-            _load_command(self._pending, self.inputs)
-            self._pending_alive = -1
+        if k % SLOW_DIVISOR == 0:
+            self._latch_command(k)
         self._tick(self.inputs, self.state, self.params, self.outputs,
                    self.counters, self.timing, self.probe)
         sent = bool(_emit(self.inputs, self.outputs, self._gate, self.gate_buf,

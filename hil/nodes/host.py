@@ -1,9 +1,11 @@
 """The host's side of the link: the reference as DriveCommand frames at 1 kHz.
 
-The host (a PLC, a supervisor PC) sends DriveCommand(m) for millisecond m. It sends
-DriveCommand(0) at the start and DriveCommand(m) when it sees PlantSample(10 m - 1), so
-that it reaches the firmware within the period before tick 10 m; in lock-step the
-firmware waits for it before running tick 10 m, which makes the exchange deterministic.
+The host (a PLC, a supervisor PC) sends DriveCommand(m) for millisecond m, `LEAD` ms
+ahead: DriveCommand(0..LEAD) at the start, DriveCommand(m + LEAD) when it sees
+PlantSample(10 m). The firmware keeps the commands it has received and latches
+DriveCommand(m) at tick 10 m; in lock-step it waits for it before running tick 10 m,
+which makes the exchange deterministic, and the lead keeps the host (which drains the
+bus in batches, off the critical path) from stalling the lock-step.
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from hil.reference import reference_profile, reference_raw
 from hil.wire import frames
 
 MODES = {"speed": 0, "position": 1}
+LEAD = 2  # [ms] how far ahead of its millisecond a DriveCommand is sent
 
 
 class HostSide:
@@ -35,9 +38,19 @@ class HostSide:
         frames.pack_drive_command(ref, self.mode, frames.FLAG_ENABLE, m & 0xFF, self.buf)
         return self.buf
 
-    def command_due_after_sample(self, k: int) -> int:
+    def initial_commands(self, ticks: int) -> range:
+        """The milliseconds whose commands the host sends before the first tick."""
+        return range(0, min(LEAD + 1, self._last_ms(ticks) + 1))
+
+    def command_due_after_sample(self, k: int, ticks: int) -> int:
         """The millisecond whose command the host sends on seeing PlantSample(k), or -1."""
-        return (k + 1) // self.slow_divisor if (k + 1) % self.slow_divisor == 0 else -1
+        if k % self.slow_divisor:
+            return -1
+        m = k // self.slow_divisor + LEAD
+        return m if m <= self._last_ms(ticks) else -1
+
+    def _last_ms(self, ticks: int) -> int:
+        return (ticks - 1) // self.slow_divisor
 
     def reference_at_tick(self, ticks: np.ndarray) -> np.ndarray:
         """The reference value in force at each tick (what the firmware received) [SI]."""

@@ -72,15 +72,21 @@ def run(scenario, *, ticks: int | None = None, record_frames: bool = True,
     probe = np.zeros((n, len(fw.firmware.probe_names)), dtype=np.float64)
     wall0 = time.perf_counter()
 
-    command = host.command(0)
-    fw.drive_command(command)
-    if log is not None:
-        log.add(0, frames.DRIVE_COMMAND_ID, command)
+    def send_command(m):
+        command = host.command(m)
+        fw.drive_command(command)
+        if log is not None:
+            log.add(m * SLOW_DIVISOR, frames.DRIVE_COMMAND_ID, command)
+
+    for m in host.initial_commands(n):
+        send_command(m)
     for k in range(n):
         sample = plant.sample()
         if log is not None:
             log.add(k, frames.PLANT_SAMPLE_ID, sample)
-        m = host.command_due_after_sample(k)
+        m = host.command_due_after_sample(k, n)
+        if m >= 0:
+            send_command(m)
         _, status_sent = fw.plant_sample(sample)
         if log is not None:
             log.add(k, frames.GATE_COMMAND_ID, fw.gate_buf)
@@ -89,14 +95,11 @@ def run(scenario, *, ticks: int | None = None, record_frames: bool = True,
         probe[k] = fw.probe[:probe.shape[1]]
         rows[k] = plant.advance()
         plant.latch(fw.gate_buf)
-        if 0 <= m and m * SLOW_DIVISOR < n:
-            command = host.command(m)
-            fw.drive_command(command)
-            if log is not None:
-                log.add(m * SLOW_DIVISOR, frames.DRIVE_COMMAND_ID, command)
         if progress is not None and (k & 1023) == 0:
             progress(k, n)
     wall = time.perf_counter() - wall0
+    if log is not None:
+        log.sort_canonical()
 
     signals = assemble_signals(scenario, host, plant.signal_names, rows,
                                fw.firmware.probe_names, probe)

@@ -1,11 +1,12 @@
 """The host node of `hil run`: it sends DriveCommand, records every frame, watches the run.
 
-The host sends DriveCommand(0) to start and DriveCommand(m) on seeing PlantSample(10 m - 1)
-(see hil.nodes.host), and records every frame of the bus, its own included, into
+The host sends DriveCommand(0..LEAD) to start and DriveCommand(m + LEAD) on seeing
+PlantSample(10 m) (see hil.nodes.host), and records every frame of the bus, its own included, into
 `trace.log`/`trace.blf` in the canonical lock-step order of each tick (DriveCommand,
 PlantSample, GateCommand, DriveStatus): frames of different senders may reach it in
 either order, the tick numbers put them back, so the trace of a lock-step run is
-byte-identical from run to run and to the in-process runner's.
+byte-identical from run to run and to the in-process runner's. It drains the bus in
+batches and sleeps in between: the commands' lead lets it stay off the critical path.
 """
 from __future__ import annotations
 
@@ -18,10 +19,10 @@ from hil.errors import NodeError
 from hil.nodes.bus_nodes import _message
 from hil.nodes.firmware_side import SLOW_DIVISOR
 from hil.nodes.host import HostSide
+from hil.nodes.result import RANK as _RANK
 from hil.wire import frames
 
-_RANK = {frames.DRIVE_COMMAND_ID: 0, frames.PLANT_SAMPLE_ID: 1,
-         frames.GATE_COMMAND_ID: 2, frames.DRIVE_STATUS_ID: 3}
+IDLE_SLEEP = 200e-6  # [s] between batches when the bus is empty
 
 
 class HostStats:
@@ -57,12 +58,18 @@ def host_loop(bus: can.BusABC, host: HostSide, ticks: int, trace, *,
             for _, can_id, data in sorted(pending.pop(tick), key=lambda f: f[0]):
                 trace.record(tick, can_id, data)
 
-    try:
-        command = bytes(host.command(0))
+    def send_command(m):
+        command = bytes(host.command(m))
         bus.send(_message(frames.DRIVE_COMMAND_ID, command))
-        keep(0, frames.DRIVE_COMMAND_ID, command)
+        keep(m * SLOW_DIVISOR, frames.DRIVE_COMMAND_ID, command)
+
+    try:
+        for m in host.initial_commands(ticks):
+            send_command(m)
         while stats.last_tick < ticks - 1:
-            msg = bus.recv(0.05)
+            msg = bus.recv(0.0)
+            if msg is None:
+                time.sleep(IDLE_SLEEP)
             now = time.perf_counter()
             if now >= next_watch:
                 watch()
@@ -84,11 +91,9 @@ def host_loop(bus: can.BusABC, host: HostSide, ticks: int, trace, *,
                 if stats.first_tick_wall is None:
                     stats.first_tick_wall = now - wall0
                 keep(k, can_id, msg.data)
-                m = host.command_due_after_sample(k)
-                if m >= 0 and m * SLOW_DIVISOR < ticks:
-                    command = bytes(host.command(m))
-                    bus.send(_message(frames.DRIVE_COMMAND_ID, command))
-                    keep(m * SLOW_DIVISOR, frames.DRIVE_COMMAND_ID, command)
+                m = host.command_due_after_sample(k, ticks)
+                if m >= 0:
+                    send_command(m)
             elif can_id == frames.GATE_COMMAND_ID:
                 k = int.from_bytes(msg.data[0:4], "little")
                 keep(k, can_id, msg.data)

@@ -12,7 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hil.wire import frames
+
 MAX_FRAME = 16  # [bytes] longest frame of the wire format
+
+# order of the frames of one tick in a trace: the lock-step order
+RANK = {frames.DRIVE_COMMAND_ID: 0, frames.PLANT_SAMPLE_ID: 1,
+        frames.GATE_COMMAND_ID: 2, frames.DRIVE_STATUS_ID: 3}
 
 
 class FrameLog:
@@ -43,6 +49,15 @@ class FrameLog:
             b = np.zeros((2 * a.shape[0],) + a.shape[1:], dtype=a.dtype)
             b[:a.shape[0]] = a
             setattr(self, name, b)
+
+    def sort_canonical(self) -> None:
+        """Put the frames in canonical order: by tick, then RANK within a tick (stable)."""
+        n = self.n
+        rank = np.array([RANK.get(int(i), 4) for i in self.can_id[:n]], dtype=np.int64)
+        order = np.lexsort((np.arange(n), rank, self.tick[:n]))
+        for name in ("tick", "can_id", "length", "data"):
+            a = getattr(self, name)
+            a[:n] = a[:n][order]
 
     def __len__(self) -> int:
         return self.n

@@ -1,0 +1,40 @@
+"""`hil plant` and `hil firmware`: one node alone on any python-can bus."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from hil.commands import scenario_args
+
+
+def add_parser(sub) -> None:
+    for role in ("plant", "firmware"):
+        p = sub.add_parser(role, help=f"run the {role} node alone on a python-can bus")
+        scenario_args(p)
+        p.add_argument("--bus", required=True, help="socketcan:IFACE | local:NAME | virtual:NAME")
+        p.add_argument("--parts", default=f"hil-{role}", help="directory for this node's recordings")
+        p.add_argument("--ticks", type=int, default=None,
+                       help="ticks to run (default: the scenario's; 0: until stopped)")
+        p.add_argument("--realtime", action="store_true", help="pace ticks to the wall clock")
+        p.add_argument("--timeout", type=float, default=10.0, help="seconds of silence before giving up")
+        p.add_argument("--ready-line", action="store_true", help=argparse.SUPPRESS)
+        if role == "plant":
+            p.add_argument("--no-wait", action="store_true",
+                           help="start at once instead of waiting for the host's first DriveCommand")
+        p.set_defaults(func=handle)
+
+
+def handle(args) -> int:
+    from hil.nodes.node_main import firmware_node, plant_node
+    from hil.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    ticks = scenario.ticks if args.ticks is None else args.ticks
+    parts = Path(args.parts)
+    parts.mkdir(parents=True, exist_ok=True)
+    kw = dict(realtime=args.realtime, timeout=args.timeout, ready_line=args.ready_line)
+    if args.command == "plant":
+        plant_node(scenario, args.bus, parts, ticks, start_on_command=not args.no_wait, **kw)
+    else:
+        firmware_node(scenario, args.bus, parts, ticks, **kw)
+    return 0

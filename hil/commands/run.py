@@ -1,0 +1,90 @@
+"""`hil run`: the emulated drive on a bus (or in-process), with all its outputs."""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from hil.commands import scenario_args
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("run", help="run the emulated drive: firmware and plant nodes on a CAN bus")
+    scenario_args(p, required=False)
+    p.add_argument("--bus", default="auto", help="auto | socketcan:IFACE | local:NAME | virtual (default auto)")
+    p.add_argument("--out", default=None, help="output directory (default out/SCENARIO)")
+    p.add_argument("--realtime", action="store_true", help="pace ticks to the wall clock")
+    p.add_argument("--in-process", action="store_true", help="no bus: the in-process runner (same frames)")
+    p.add_argument("--no-progress", action="store_true", help="no progress line")
+    p.add_argument("--no-plot", action="store_true", help="skip summary.png")
+    p.add_argument("--timeout", type=float, default=10.0,
+                   help="seconds of silence before a node counts as hung (default 10)")
+    p.set_defaults(func=handle)
+
+
+def progress_printer(enabled: bool, tick: float):
+    """A `(done, total, wall)` callback drawing one progress line on stderr, or None."""
+    if not enabled:
+        return None
+    last = [0.0]
+
+    def show(done, total, wall):
+        now = time.monotonic()
+        if now - last[0] < 0.2 and done < total:
+            return
+        last[0] = now
+        sim = done * tick
+        rtf = sim / wall if wall > 0 else 0.0
+        width = 30
+        filled = int(width * done / total) if total else width
+        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {sim:7.3f} / {total * tick:.3f} s"
+                         f"  {rtf:6.2f}x real time ")
+        sys.stderr.flush()
+    return show
+
+
+def print_summary(scenario, report: dict, out: Path, plot: bool) -> None:
+    run = report["run"]
+    metrics = report.get("metrics", {})
+    print(f"{scenario.name}: {run['ticks']} ticks, {run['simulated_time']:.3f} s simulated in "
+          f"{run['wall_time']:.2f} s ({run['realtime_factor'] or 0:.2f}x real time) on {run['transport']}")
+    if metrics:
+        print(f"  {metrics['quantity']} error: rms {metrics['error_rms']:.4g} {metrics['unit']}, "
+              f"max {metrics['error_max_abs']:.4g} {metrics['unit']}")
+    for isr in report["isr_timing"]["isrs"]:
+        print(f"  ISR {isr['name']:<20} calls {isr['calls']:>7}  mean {isr['mean_ns'] / 1e3:6.2f} us"
+              f"  p99.9 {isr['p99_9_ns'] / 1e3:6.2f} us  max {isr['max_ns'] / 1e3:7.2f} us"
+              f"  budget {isr['budget_ns'] / 1e3:.0f} us  overruns {isr['overruns']}")
+    print(f"  outputs in {out}/: report.json trace.log trace.blf signals.npz{' summary.png' if plot else ''}")
+
+
+def handle(args) -> int:
+    from hil.report import write_outputs
+    from hil.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    out = Path(args.out or Path("out") / scenario.name)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = progress_printer(not args.no_progress and sys.stderr.isatty(), scenario.tick)
+    if args.in_process:
+        from hil.nodes.inprocess import run
+
+        t0 = time.perf_counter()
+        result = run(scenario, progress=(lambda k, n: progress(k, n, time.perf_counter() - t0))
+                     if progress else None)
+        result.frames.write_trace(out, scenario.tick)
+        facts = {"run": {"mode": "lock-step (in-process)"}}
+    else:
+        from hil.run import RunOptions, run_on_bus
+
+        opts = RunOptions(bus=args.bus, realtime=args.realtime, timeout=args.timeout, progress=progress,
+                          say=lambda line: print(line, flush=True))
+        result, facts = run_on_bus(scenario, out, opts)
+    if progress:
+        sys.stderr.write("\n")
+    report = write_outputs(result, out, facts, plot=not args.no_plot)
+    print_summary(scenario, report, out, not args.no_plot)
+    if result.error:
+        print(f"hil run: {result.error}", file=sys.stderr)
+        return 1
+    return 0
