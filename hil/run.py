@@ -198,20 +198,25 @@ def _join(node: _Node, timeout: float) -> None:
 
 
 def _start_threads(scenario, *, bus_spec, parts, ticks, options, fw_node, plant_node):
+    """The nodes as threads (python-can's virtual bus lives in one process); returns once
+    both have their bus open, or raises NodeError."""
     from hil.nodes.node_main import firmware_node, plant_node as run_plant
 
-    def target(node, fn):
-        try:
-            fn(scenario, bus_spec, parts, ticks, realtime=options.realtime, timeout=options.timeout)
-        except Exception as exc:  # reported through _Node.died
-            node.error = f"{type(exc).__name__}: {exc}"
-
-    ready = threading.Barrier(2)
     for node, fn in ((fw_node, firmware_node), (plant_node, run_plant)):
-        node.thread = threading.Thread(target=target, args=(node, fn), daemon=True, name=node.name)
-    fw_node.thread.start()
-    plant_node.thread.start()
-    del ready
+        ready = threading.Event()
+
+        def target(node=node, fn=fn, ready=ready):
+            try:
+                fn(scenario, bus_spec, parts, ticks, realtime=options.realtime,
+                   timeout=options.timeout, on_ready=ready.set)
+            except Exception as exc:  # reported through _Node.died
+                node.error = f"{type(exc).__name__}: {exc}"
+                ready.set()
+
+        node.thread = threading.Thread(target=target, daemon=True, name=node.name)
+        node.thread.start()
+        if not ready.wait(READY_TIMEOUT) or node.error:
+            raise NodeError(f"{node.name} node failed to start: {node.error or 'not ready in time'}")
 
 
 def collect(scenario, parts: Path, host: HostSide, error, wall, spec, stats, realtime):

@@ -1,7 +1,7 @@
 """The host's side of the link: the reference as DriveCommand frames at 1 kHz.
 
 The host (a PLC, a supervisor PC) sends DriveCommand(m) for millisecond m, `LEAD` ms
-ahead: DriveCommand(0..LEAD) at the start, DriveCommand(m + LEAD) when it sees
+ahead: DriveCommand(0 .. LEAD-1) at the start, DriveCommand(m + LEAD) when it sees
 PlantSample(10 m). The firmware keeps the commands it has received and latches
 DriveCommand(m) at tick 10 m; in lock-step it waits for it before running tick 10 m,
 which makes the exchange deterministic, and the lead keeps the host (which drains the
@@ -40,7 +40,7 @@ class HostSide:
 
     def initial_commands(self, ticks: int) -> range:
         """The milliseconds whose commands the host sends before the first tick."""
-        return range(0, min(LEAD + 1, self._last_ms(ticks) + 1))
+        return range(0, min(LEAD, self._last_ms(ticks) + 1))
 
     def command_due_after_sample(self, k: int, ticks: int) -> int:
         """The millisecond whose command the host sends on seeing PlantSample(k), or -1."""

@@ -37,22 +37,25 @@ def warm_up(scenario) -> None:
     plant.latch(fw.gate_buf)
 
 
-def _ready(say_ready: bool) -> None:
+def _ready(say_ready: bool, on_ready=None) -> None:
+    """Tell the parent the node listens: a 'ready' line (process) or a callback (thread)."""
     if say_ready:
         sys.stdout.write("ready\n")
         sys.stdout.flush()
+    if on_ready is not None:
+        on_ready()
 
 
 def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = False,
                timeout: float = 10.0, ready_line: bool = False, start_on_command: bool = True,
-               stop=None) -> dict:
+               stop=None, on_ready=None) -> dict:
     warm_up(scenario)
     side = PlantSide(scenario)
     parts = Path(parts)
     sink = RowSink(parts, "plant", side.signal_names)
     bus, _ = open_bus(bus_spec)
     try:
-        _ready(ready_line)
+        _ready(ready_line, on_ready)
         stats = plant_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout,
                            start_on_command=start_on_command, stop=stop)
     finally:
@@ -64,14 +67,15 @@ def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = F
 
 
 def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = False,
-                  timeout: float = 10.0, ready_line: bool = False, stop=None) -> dict:
+                  timeout: float = 10.0, ready_line: bool = False, stop=None,
+                  on_ready=None) -> dict:
     warm_up(scenario)
     side = _firmware_side(scenario)
     parts = Path(parts)
     sink = RowSink(parts, "firmware", side.firmware.probe_names)
     bus, _ = open_bus(bus_spec)
     try:
-        _ready(ready_line)
+        _ready(ready_line, on_ready)
         stats = firmware_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout, stop=stop)
     finally:
         sink.close()

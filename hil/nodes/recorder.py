@@ -1,6 +1,6 @@
 """The host node of `hil run`: it sends DriveCommand, records every frame, watches the run.
 
-The host sends DriveCommand(0..LEAD) to start and DriveCommand(m + LEAD) on seeing
+The host sends DriveCommand(0 .. LEAD-1) to start and DriveCommand(m + LEAD) on seeing
 PlantSample(10 m) (see hil.nodes.host), and records every frame of the bus, its own included, into
 `trace.log`/`trace.blf` in the canonical lock-step order of each tick (DriveCommand,
 PlantSample, GateCommand, DriveStatus): frames of different senders may reach it in
