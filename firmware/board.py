@@ -44,6 +44,25 @@ GATE_PWM = 0 << 1
 GATE_STATE = 1 << 1
 GATE_PWM_SOFT = 2 << 1
 
+# drive_state values (DriveStatus.state)
+DRIVE_INIT, DRIVE_RUN, DRIVE_STOPPED, DRIVE_TRIPPED = 0, 1, 2, 3
+
+# fault codes (DriveStatus.fault; firmware.protection sets them, the first trip's is kept)
+FAULT_NONE = 0
+FAULT_OVERCURRENT = 1       # a phase current beyond trip_current
+FAULT_UNDERVOLTAGE = 2      # DC bus below trip_vdc_min
+FAULT_OVERVOLTAGE = 3       # DC bus above trip_vdc_max
+FAULT_OVERSPEED = 4         # encoder speed beyond trip_speed
+FAULT_SAMPLE_CRC = 5        # too many PlantSamples with a bad CRC
+FAULT_COMMAND_CRC = 6       # too many DriveCommands with a bad CRC
+FAULT_ALIVE = 7             # too many DriveCommands with a skipped alive counter
+FAULT_WATCHDOG = 8          # PlantSamples missing for more than watchdog_ticks
+FAULT_COMMAND_TIMEOUT = 9   # no DriveCommand for command_timeout
+FAULT_NAMES = {FAULT_NONE: "none", FAULT_OVERCURRENT: "overcurrent", FAULT_UNDERVOLTAGE: "undervoltage",
+               FAULT_OVERVOLTAGE: "overvoltage", FAULT_OVERSPEED: "overspeed",
+               FAULT_SAMPLE_CRC: "sample_crc", FAULT_COMMAND_CRC: "command_crc", FAULT_ALIVE: "alive",
+               FAULT_WATCHDOG: "watchdog", FAULT_COMMAND_TIMEOUT: "command_timeout"}
+
 REF_SCALE = 1e-4  # [rad/s or rad per bit] of DriveCommand.reference
 
 BOARD_FIELDS = [

@@ -245,6 +245,10 @@ SECTIONS: dict[str, dict[str, Key]] = {
     },
     "timing": {
         "host_to_target": Key("number", 1.0, positive),
+        # --realtime runs (hil.timing.OverrunPolicy): "count" every overrun, "grace": count
+        # only after grace_ticks ticks, "stop" the run at the first overrun after them
+        "overrun_policy": Key("str", "count", one_of("count", "grace", "stop")),
+        "grace_ticks": Key("int", 0, nonnegative),  # [ticks] start-up grace period
     },
     "bus": {
         "bitrate": Key("int", 500000, positive),  # [bit/s]

@@ -14,6 +14,7 @@ voltages), never on the firmware's estimate. Each run is 2 s of simulated time.
 import numpy as np
 import pytest
 
+from hil.drive_metrics import load_step_figures
 from hil.nodes.inprocess import run
 from hil.scenario import load_scenario
 
@@ -31,13 +32,8 @@ def signals(name, *overrides):
 
 def speed_figures(s):
     """(no-load error RMS, largest error from 0.5 s, recovery time after the step) [rad/s, s]."""
-    t, error = s["t"], s["w_M"] - s["ref"]
-    no_load = (t >= 0.5) & (t < LOAD_STEP)
-    rms = float(np.sqrt(np.mean(error[no_load] ** 2)))
-    largest = float(np.max(np.abs(error[t >= 0.5])))
-    outside = np.nonzero((t >= LOAD_STEP) & (np.abs(error) > 1.0))[0]
-    recovery = float(t[outside[-1]] + s["t"][1] - LOAD_STEP) if outside.size else 0.0
-    return rms, largest, recovery
+    f = load_step_figures(s, LOAD_STEP)
+    return f["no_load_rms"], f["largest"], f["recovery"]
 
 
 def phase_voltages(s):

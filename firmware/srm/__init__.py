@@ -16,6 +16,7 @@ docs/srm-drive.md gives the gains, the discretisation and the results.
 from numba import njit
 
 from firmware.program import Firmware
+from firmware.protection import apply_trip, check_inputs
 from firmware.scheduler import due, monotonic_ns, record_call
 from firmware.srm.current import current_isr
 from firmware.srm.memory import (
@@ -30,6 +31,7 @@ SPEED_DIVISOR = 10  # current ticks per speed ISR call (10 kHz / 1 kHz)
 def tick(inputs, state, params, outputs, counters, timing, probe):
     """One 100 us tick: the current ISR, then the speed ISR on every 10th tick."""
     k = inputs[0].tick
+    check_inputs(inputs, state, params)
     t0 = monotonic_ns()
     current_isr(inputs, state, params, outputs)
     t1 = monotonic_ns()
@@ -39,6 +41,7 @@ def tick(inputs, state, params, outputs, counters, timing, probe):
         speed_isr(inputs, state, params, outputs)
         t1 = monotonic_ns()
         record_call(timing, 1, t1 - t0, k)
+    apply_trip(inputs, state, params, outputs)
     s = state[0]
     probe[0] = s.w_ref
     probe[1] = s.w_est

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from firmware import protection
 from firmware.board import BOARD_FIELDS, GATE_PWM, GATE_PWM_SOFT
 
 SPEED_PERIOD = 1e-3     # [s] speed ISR period (1 kHz)
@@ -55,6 +56,7 @@ DEFAULTS = {
     # encoder mounting
     "encoder_sign": 1,   # +1 | -1: count direction against the rotor angle
     "encoder_offset": 0,  # [counts] count at theta = 0 (phase 1 unaligned)
+    **protection.DEFAULTS,  # trips, link error counters, watchdog (firmware/protection.py)
 }
 
 PARAMS_DTYPE = np.dtype(BOARD_FIELDS + [
@@ -78,7 +80,7 @@ PARAMS_DTYPE = np.dtype(BOARD_FIELDS + [
     ("rad_per_count", np.float32),  # [rad/count] 2 pi / counts per rev
     ("count_to_unit_q", np.int64),  # [THETA_UNIT/count * 2^16] counts -> theta units
     ("theta_unit", np.float32),   # [rad] THETA_UNIT
-], align=True)
+] + protection.PARAM_FIELDS, align=True)
 
 STATE_DTYPE = np.dtype([
     ("initialised", np.int32),    # 0 until the first sample has been seen
@@ -103,7 +105,7 @@ STATE_DTYPE = np.dtype([
     ("u_ref", np.float32, (3,)),  # [V] u_j demanded by (20), before any saturation
     ("u_out", np.float32, (3,)),  # [V] u_j sent to the bridge (saturated)
     ("i_pred", np.float32, (3,)), # [A] predicted current at the next sampling instant
-], align=True)
+] + protection.STATE_FIELDS, align=True)
 
 PROBE_NAMES = (
     "w_ref", "w_est", "e_theta", "vartheta", "nu", "T_d", "td_sign",
@@ -183,6 +185,7 @@ def make_params(cfg: dict, board_values: dict) -> np.ndarray:
         elec_mask=cpr - 1, rad_per_count=2.0 * math.pi / cpr,
         count_to_unit_q=round(2.0 * math.pi / cpr / THETA_UNIT * (1 << COUNT_FRACTION_BITS)),
         theta_unit=THETA_UNIT,
+        **protection.param_values(cfg, board_values, CURRENT_PERIOD),
     )
     params = np.zeros(1, dtype=PARAMS_DTYPE)
     for key, value in values.items():
@@ -194,4 +197,5 @@ def make_state(params: np.ndarray) -> np.ndarray:
     """Zeroed RAM; the ISRs initialise the angle from the first encoder sample."""
     state = np.zeros(1, dtype=STATE_DTYPE)
     state[0]["td_sign"] = 1
+    protection.reset_state(state)
     return state

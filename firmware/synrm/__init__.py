@@ -14,6 +14,7 @@ from numba import njit
 
 from firmware.clock import monotonic_ns
 from firmware.program import Firmware
+from firmware.protection import apply_trip, check_inputs
 from firmware.scheduler import due, record_call
 from firmware.synrm.current import current_isr
 from firmware.synrm.params import DEFAULTS, PARAMS_DTYPE, STATE_DTYPE, make_params, make_state
@@ -30,6 +31,7 @@ PROBE_NAMES = ("i_d", "i_q", "i_d_ref", "i_q_ref", "w_M_est", "w_M_ref",
 def tick(inputs, state, params, outputs, counters, timing, probe):
     """One 100 us tick: current ISR, then the position and speed ISRs when due."""
     k = inputs[0].tick
+    check_inputs(inputs, state, params)
     t0 = monotonic_ns()
     current_isr(inputs, state, params, outputs)
     record_call(timing, 0, monotonic_ns() - t0, k)
@@ -41,6 +43,7 @@ def tick(inputs, state, params, outputs, counters, timing, probe):
         t0 = monotonic_ns()
         speed_isr(inputs, state, params, outputs)
         record_call(timing, 2, monotonic_ns() - t0, k)
+    apply_trip(inputs, state, params, outputs)
     s = state[0]
     rad = np.float64(params[0].rad_per_count)
     probe[0] = s.i_d

@@ -19,6 +19,7 @@ from numba import njit
 
 from firmware.clock import monotonic_ns
 from firmware.program import Firmware
+from firmware.protection import apply_trip, check_inputs
 from firmware.scheduler import due, record_call
 from firmware.synrm.fixed_current import current_isr_fixed
 from firmware.synrm.fixed_params import (I_FRAC, OVF_NAMES, PARAMS_DTYPE, STATE_DTYPE, V_FRAC, W_FRAC,
@@ -40,6 +41,7 @@ _ANGLE = math.pi / 32768.0    # [rad per angle16 LSB]
 def tick(inputs, state, params, outputs, counters, timing, probe):
     """One 100 us tick: current ISR, then the position and speed ISRs when due."""
     k = inputs[0].tick
+    check_inputs(inputs, state, params)
     t0 = monotonic_ns()
     current_isr_fixed(inputs, state, params, outputs)
     record_call(timing, 0, monotonic_ns() - t0, k)
@@ -51,6 +53,7 @@ def tick(inputs, state, params, outputs, counters, timing, probe):
         t0 = monotonic_ns()
         speed_isr_fixed(inputs, state, params, outputs)
         record_call(timing, 2, monotonic_ns() - t0, k)
+    apply_trip(inputs, state, params, outputs)
     s = state[0]
     rad = 2.0 * math.pi / params[0].enc_counts_per_rev
     probe[0] = s.i_d * _I

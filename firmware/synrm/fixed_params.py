@@ -40,6 +40,7 @@ import math
 
 import numpy as np
 
+from firmware import protection
 from firmware.synrm.params import (DEFAULTS, POSITION_CONTROLLERS, SPEED_CONTROLLERS,
                                    make_params as make_float_params)
 
@@ -104,7 +105,7 @@ PARAMS_DTYPE = np.dtype([
     ("position_linear_region", I32),     # [Q24 rad]
     ("position_linear_gain", I32),       # [Q16] 1 / e_lin^(2/3) [rad^(-2/3)]
     ("k_p_pos", I32), ("k_i_pos_t", I32),              # [Q16], [Q32]
-])
+] + protection.PARAM_FIELDS)
 
 STATE_DTYPE = np.dtype([
     ("started", I32),
@@ -126,7 +127,7 @@ STATE_DTYPE = np.dtype([
     ("u_pn", I32), ("u_pe", I32),         # position loop integral terms [Q20 rad/s]
     ("running", I32),
     ("ovf", I64, (N_OVF,)),   # overflow counters per site
-])
+] + protection.STATE_FIELDS)
 
 # how to read the state for recording: field -> fraction bits (angles: rad per LSB below)
 PROBE_SCALES = {"i_d": I_FRAC, "i_q": I_FRAC, "i_d_ref": I_FRAC, "i_q_ref": I_FRAC,
@@ -195,6 +196,8 @@ def make_params(cfg: dict, board_values: dict, ts: float = 100e-6, slow_divisor:
     p_lin = float(cfg["position_linear_region"])
     r["position_linear_region"] = _q(p_lin, E_POS_FRAC, "position_linear_region")
     r["position_linear_gain"] = _q(p_lin ** (-2.0 / 3.0), K_FRAC, "position_linear_region")
+    for key, value in protection.param_values(cfg, board_values, ts).items():
+        r[key] = value
     return p
 
 
@@ -202,4 +205,5 @@ def make_state(params: np.ndarray) -> np.ndarray:
     """Zeroed RAM; the current ISR initialises the encoder memory on its first call."""
     s = np.zeros(1, dtype=STATE_DTYPE)
     s[0]["i_d_ref"] = params[0]["i_d_ref"]
+    protection.reset_state(s)
     return s

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from firmware import protection
 from firmware.board import BOARD_FIELDS
 
 F32 = np.float32
@@ -57,6 +58,7 @@ DEFAULTS: dict = {
     "k_p_pos": 40.0, # [1/s] P / PI baseline proportional gain
     "k_i_pos": 0.0,  # [1/s^2] PI baseline integral gain
     "speed_ref_limit": 60.0,          # [rad/s] |w*| limit of the position loop's output
+    **protection.DEFAULTS,  # trips, link error counters, watchdog (firmware/protection.py)
 }
 
 PARAMS_DTYPE = np.dtype(BOARD_FIELDS + [
@@ -74,7 +76,7 @@ PARAMS_DTYPE = np.dtype(BOARD_FIELDS + [
     ("k_pnr", F32), ("k_per", F32), ("k_inr", F32), ("k_ier", F32), ("k_xpr", F32),
     ("position_linear_region", F32), ("k_p_pos", F32), ("k_i_pos", F32), ("speed_ref_limit", F32),
     ("counts_per_ref", F32),  # [counts per 1e-4 rad] DriveCommand position raw -> counts
-])
+] + protection.PARAM_FIELDS)
 
 STATE_DTYPE = np.dtype([
     ("started", np.int32),       # 0 until the first sample initialised the encoder memory
@@ -98,7 +100,7 @@ STATE_DTYPE = np.dtype([
     ("int_pn", F32),             # position loop: integral of e^(1/3) [rad^(1/3) s]
     ("int_pe", F32),             # position loop: integral of e [rad s]
     ("running", np.int32),       # 1 while enabled
-])
+] + protection.STATE_FIELDS)
 
 
 def _select(cfg: dict, key: str, table: dict) -> int:
@@ -166,6 +168,8 @@ def make_params(cfg: dict, board_values: dict, ts: float = 100e-6, slow_divisor:
     r["obs_k1"] = 2.0 * bw       # critically damped: s^2 + 2 bw s + bw^2
     r["obs_k2"] = bw * bw
     r["counts_per_ref"] = 1e-4 * cpr / (2.0 * math.pi)
+    for key, value in protection.param_values(cfg, board_values, ts).items():
+        r[key] = value
     return p
 
 
@@ -173,4 +177,5 @@ def make_state(params: np.ndarray) -> np.ndarray:
     """Zeroed RAM; the current ISR initialises the encoder memory on its first call."""
     s = np.zeros(1, dtype=STATE_DTYPE)
     s[0]["i_d_ref"] = params[0]["i_d_ref"]
+    protection.reset_state(s)
     return s

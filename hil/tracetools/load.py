@@ -1,0 +1,207 @@
+"""Reading a trace file into numpy arrays, damage included (hil/tracetools).
+
+`load_trace(path)` reads any file python-can's `LogReader` reads (.log candump, .blf,
+.asc, ...) and returns a `Trace`: one row per frame in file order (timestamps, IDs,
+lengths, payloads, FD flags) plus the problems met while reading, each with its position
+(the frame's 1-based number in the file). A damaged file is not a traceback:
+
+- .log: a last line without its newline is a cut frame (dropped, reported);
+- .asc: a file without "End TriggerBlock" was cut; a last frame with fewer data bytes
+  than its DLC is dropped;
+- .blf: fewer objects than the header announces (python-can stops at a cut container);
+- any reader error in the middle of a file ends the reading there, reported.
+
+Frame ticks (`Trace.ticks`): PlantSample and GateCommand carry theirs (payload bytes 0-3);
+the 1 kHz frames get the tick of their timestamp, mapped through the 10 kHz frames
+(trace time is T0 + k Ts in the harness's traces; candump and ASC traces have other
+origins, hence the mapping rather than a fixed T0).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import can
+import numpy as np
+
+from hil.errors import TraceError
+from hil.wire import frames
+
+MAX_DATA = 64  # [bytes] CAN FD payload
+TICK_IDS = (frames.PLANT_SAMPLE_ID, frames.GATE_COMMAND_ID)  # frames that carry their tick
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with a trace, at a position: `frame` is 1-based in file order."""
+
+    kind: str          # truncated | unreadable | length | crc | gap | order | duplicate | time
+    frame: int | None  # 1-based frame number in the file (None: the file as a whole)
+    message: str       # one line, naming the position
+    tick: int | None = None
+
+    def __str__(self) -> str:
+        return self.message
+
+
+@dataclass
+class Trace:
+    """The frames of one trace file, in file order."""
+
+    path: Path
+    t: np.ndarray        # float64 [s] timestamps as the file has them
+    can_id: np.ndarray   # int64
+    length: np.ndarray   # int64 [bytes]
+    data: np.ndarray     # uint8 [n, 64]
+    is_fd: np.ndarray    # bool
+    problems: list = field(default_factory=list)  # Problems met while reading
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def payload(self, i: int) -> bytes:
+        return self.data[i, :self.length[i]].tobytes()
+
+    @property
+    def truncated(self) -> bool:
+        return any(p.kind in ("truncated", "unreadable") for p in self.problems)
+
+    @cached_property
+    def tick_in_payload(self) -> np.ndarray:
+        """The u32 tick of PlantSample/GateCommand frames long enough to hold one, else -1."""
+        ticks = np.full(len(self), -1, dtype=np.int64)
+        sel = np.isin(self.can_id, TICK_IDS) & (self.length >= 4)
+        d = self.data[sel, :4].astype(np.int64)
+        ticks[sel] = d[:, 0] | (d[:, 1] << 8) | (d[:, 2] << 16) | (d[:, 3] << 24)
+        return ticks
+
+    @cached_property
+    def tick_period(self) -> float | None:
+        """[s] trace time per tick, from the 10 kHz frames (None without two distinct ticks)."""
+        k = self.tick_in_payload
+        sel = np.nonzero(k >= 0)[0]
+        if len(sel) < 2 or k[sel[-1]] == k[sel[0]]:
+            return None
+        span = (self.t[sel[-1]] - self.t[sel[0]]) / (k[sel[-1]] - k[sel[0]])
+        return float(span) if span > 0 else None
+
+    @cached_property
+    def ticks(self) -> np.ndarray:
+        """Tick of every frame: its own for 10 kHz frames, its timestamp's for the others
+        (-1 when the trace has no 10 kHz frames to map time to ticks)."""
+        ticks = self.tick_in_payload.copy()
+        ts = self.tick_period
+        known = np.nonzero(ticks >= 0)[0]
+        if ts is None or len(known) == 0:
+            return ticks
+        t_ref, k_ref = self.t[known[0]], ticks[known[0]]
+        rest = ticks < 0
+        ticks[rest] = np.rint(k_ref + (self.t[rest] - t_ref) / ts).astype(np.int64)
+        return ticks
+
+    def select(self, keep: np.ndarray) -> "Trace":
+        """A new Trace of the frames where `keep` (bool mask) is true; problems kept."""
+        return Trace(self.path, self.t[keep], self.can_id[keep], self.length[keep],
+                     self.data[keep], self.is_fd[keep], list(self.problems))
+
+
+def _messages(path: Path, problems: list) -> list:
+    """python-can's messages of the file, stopping (reported) at a reader error."""
+    try:
+        reader = can.LogReader(path)
+    except ValueError as err:
+        raise TraceError(f"trace file {path}: {err}") from None
+    except Exception as err:  # a header python-can cannot parse
+        raise TraceError(f"trace file {path}: unreadable ({type(err).__name__}: {err})") from None
+    out = []
+    with reader:
+        try:
+            for msg in reader:
+                out.append(msg)
+        except Exception as err:  # zlib error in a cut BLF container, a garbled line...
+            problems.append(Problem("unreadable", len(out) + 1,
+                                    f"{path.name}: unreadable from frame {len(out) + 1} on "
+                                    f"({type(err).__name__}: {err}); {len(out)} frames read"))
+    return out
+
+
+def _check_log_end(path: Path, messages: list, problems: list) -> None:
+    raw = path.read_bytes()
+    if raw and not raw.endswith(b"\n"):
+        last_line = raw.rsplit(b"\n", 1)[-1]
+        n_lines = sum(1 for line in raw.split(b"\n") if line.startswith(b"("))
+        if last_line.startswith(b"(") and len(messages) == n_lines:
+            messages.pop()  # python-can parsed the cut line into a short frame
+        line_no = raw.count(b"\n") + 1
+        problems.append(Problem("truncated", len(messages) + 1,
+                                f"{path.name}: truncated: line {line_no} "
+                                f"(frame {len(messages) + 1}) is cut short and was dropped"))
+
+
+def _check_asc_end(path: Path, messages: list, problems: list) -> None:
+    with open(path, "rb") as f:
+        f.seek(0, 2)
+        size = f.tell()
+        f.seek(max(0, size - 256))
+        tail = f.read()
+    if b"end triggerblock" in tail.lower():
+        return
+    if messages and not messages[-1].is_remote_frame \
+            and len(messages[-1].data) < _length_of_dlc(messages[-1]):
+        messages.pop()
+    problems.append(Problem("truncated", len(messages) + 1,
+                            f"{path.name}: truncated after frame {len(messages)} "
+                            f"(no 'End TriggerBlock'; a cut last frame is dropped)"))
+
+
+def _length_of_dlc(msg) -> int:
+    if msg.is_fd:
+        return msg.dlc if msg.dlc > 15 else can.util.dlc2len(msg.dlc)
+    return min(msg.dlc, 8)
+
+
+def _check_blf_end(path: Path, messages: list, problems: list) -> None:
+    try:
+        header = can.BLFReader(path)
+    except Exception:
+        return
+    announced = int(getattr(header, "object_count", 0) or 0)
+    file_size = int(getattr(header, "file_size", 0) or 0)
+    header.stop()
+    actual_size = path.stat().st_size
+    if announced and len(messages) < announced:
+        problems.append(Problem("truncated", len(messages) + 1,
+                                f"{path.name}: truncated: the header announces {announced} "
+                                f"frames, {len(messages)} are readable (cut after frame "
+                                f"{len(messages)})"))
+    elif file_size and actual_size < file_size:
+        problems.append(Problem("truncated", len(messages) + 1,
+                                f"{path.name}: truncated: {actual_size} of {file_size} bytes "
+                                f"(cut after frame {len(messages)})"))
+
+
+def load_trace(path) -> Trace:
+    """Every frame of a trace file as numpy arrays, with the reading problems found."""
+    path = Path(path)
+    if not path.is_file():
+        raise TraceError(f"trace file {path} does not exist")
+    problems: list = []
+    messages = _messages(path, problems)
+    suffix = path.suffix.lower()
+    if suffix == ".log":
+        _check_log_end(path, messages, problems)
+    elif suffix == ".asc":
+        _check_asc_end(path, messages, problems)
+    elif suffix == ".blf" and not problems:
+        _check_blf_end(path, messages, problems)
+    messages = [m for m in messages if not m.is_error_frame and not m.is_remote_frame]
+    n = len(messages)
+    t = np.fromiter((m.timestamp for m in messages), dtype=np.float64, count=n)
+    can_id = np.fromiter((m.arbitration_id for m in messages), dtype=np.int64, count=n)
+    length = np.fromiter((len(m.data) for m in messages), dtype=np.int64, count=n)
+    is_fd = np.fromiter((m.is_fd for m in messages), dtype=bool, count=n)
+    data = np.zeros((n, MAX_DATA), dtype=np.uint8)
+    for i, m in enumerate(messages):
+        data[i, :len(m.data)] = np.frombuffer(bytes(m.data), dtype=np.uint8)
+    return Trace(path, t, can_id, length, data, is_fd, problems)

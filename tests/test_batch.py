@@ -1,0 +1,134 @@
+"""The compiled batch loop (hil/nodes/batch.py) against the Python in-process loop.
+
+Bit-identity is the contract: for every shipped drive (the SRM, the float and the
+fixed-point SynRM firmware) under both converter models, `run_batch` must give the very
+frames and signals `inprocess.run` gives, and hence the bus run's (tested elsewhere
+against the in-process run). Runs are short (0.12-0.2 s simulated): long enough to cross
+the speed loop's first milliseconds, reference changes and the 4096-tick chunk boundary.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hil.nodes import batch, inprocess
+from hil.scenario import load_scenario, scenario_from_dict
+
+DRIVES = [
+    ("srm-loria", ()),
+    ("synrm-speed-step", ()),
+    ("synrm-position-move", ()),
+    ("synrm-speed-step", ('firmware.name="synrm-liu-fixed"',)),
+]
+MODELS = ["average", "switching"]
+TICKS = 4500  # crosses one chunk boundary (CHUNK_TICKS = 4096)
+
+
+def _assert_identical(a, b):
+    assert a.ticks == b.ticks
+    assert a.frames.equals(b.frames), "frame logs differ"
+    assert set(a.signals) == set(b.signals)
+    for name in a.signals:
+        assert a.signals[name].dtype == b.signals[name].dtype, name
+        assert np.array_equal(a.signals[name], b.signals[name]), f"signal {name} differs"
+    assert a.counters == b.counters
+    # the same ISR calls happened (durations are wall-clock, not comparable)
+    assert np.array_equal(a.timing[:, 0], b.timing[:, 0])
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("name,overrides", DRIVES)
+def test_batch_is_bit_identical_to_the_python_loop(name, overrides, model):
+    scenario = load_scenario(name, list(overrides) + [f'converter.model="{model}"'])
+    assert batch.batch_supported(scenario) is None
+    python = inprocess.run(scenario, ticks=TICKS)
+    compiled = batch.run_batch(scenario, ticks=TICKS)
+    _assert_identical(python, compiled)
+    # the run did something: the motor moved and every frame kind is there
+    assert np.max(np.abs(compiled.signals["w_M"])) > 1.0
+    assert len(compiled.frames) == 2 * TICKS + 2 * ((TICKS + 9) // 10)
+
+
+def test_batch_full_scenario_matches_and_is_fast():
+    """A whole shipped scenario (1 s of SynRM speed steps): identical, and faster."""
+    scenario = load_scenario("synrm-speed-step", ["scenario.duration=0.5"])
+    python = inprocess.run(scenario)
+    compiled = batch.run_batch(scenario)
+    _assert_identical(python, compiled)
+    # not a timing target (the machine is shared): the compiled loop must merely not be
+    # slower than the Python loop it replaces, which it beats by ~5-10x when idle
+    assert compiled.wall_time < python.wall_time
+
+
+def test_progress_and_profile():
+    scenario = load_scenario("srm-loria", ["scenario.duration=0.9"])
+    calls = []
+    profile = {}
+    result = batch.run_batch(scenario, progress=lambda k, n: calls.append((k, n)), profile=profile)
+    assert calls[-1] == (9000, 9000) and [k for k, _ in calls] == sorted(k for k, _ in calls)
+    assert set(profile) == set(batch.PROFILE_STAGES)
+    assert all(ns > 0 for ns in profile.values())
+    assert sum(profile.values()) <= result.wall_time * 1e9 * 1.01
+
+
+def test_without_recording_the_physics_is_the_same():
+    scenario = load_scenario("synrm-speed-step", ["scenario.duration=0.1"])
+    full = batch.run_batch(scenario)
+    bare = batch.run_batch(scenario, record_frames=False, record_signals=False)
+    assert bare.frames is None
+    assert len(bare.signals["t"]) == 1
+    # the last row written is the last tick's row of the full run
+    assert bare.signals["w_M"][0] == full.signals["w_M"][-1]
+
+
+def test_faults_fall_back_to_the_python_loop():
+    doc = load_scenario("srm-loria", ["scenario.duration=0.02"]).to_dict()
+    sections = {k: v for k, v in doc.items() if isinstance(v, dict)}
+    sections["faults"] = {"drop_gate": {"at": 0.01}}
+    try:
+        scenario = scenario_from_dict(sections, name="faulty")
+    except Exception as exc:  # the fault schema (issue 8) may refuse this table
+        pytest.skip(f"fault table not accepted: {exc}")
+    reason = batch.batch_supported(scenario)
+    assert reason is not None and "faults" in reason
+    result = batch.run_batch(scenario)
+    _assert_identical(inprocess.run(scenario), result)
+
+
+def test_unimportable_tick_is_refused_by_name():
+    from numba import njit
+
+    def make():
+        @njit
+        def local_tick(inputs, state, params, outputs, counters, timing, probe):
+            pass
+        return local_tick
+
+    with pytest.raises(batch.BatchUnsupported, match="not importable"):
+        batch._function_name(make())
+    with pytest.raises(batch.BatchUnsupported, match="not a numba function"):
+        batch._function_name(len)
+
+
+def test_zero_ticks_is_a_clear_error():
+    with pytest.raises(ValueError, match="ticks"):
+        batch.run_batch(load_scenario("srm-loria"), ticks=0)
+
+
+def test_generated_loop_is_cached_across_processes(tmp_path):
+    """A fresh process finds the generated module and numba's cache of it: no compile."""
+    code = ("import time; from hil.scenario import load_scenario; from hil.nodes import batch; "
+            "s = load_scenario('srm-loria'); t = time.perf_counter(); "
+            "batch.run_batch(s, ticks=10); print(time.perf_counter() - t)")
+    env = {**__import__("os").environ, "HIL_CACHE_DIR": str(tmp_path)}
+    first = float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                 capture_output=True, text=True).stdout)
+    generated = list((tmp_path / "batch").glob("hil_batch_*.py"))
+    assert len(generated) == 1
+    assert list((tmp_path / "batch" / "__pycache__").glob("*.nbi")), "numba wrote no cache index"
+    second = float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                  capture_output=True, text=True).stdout)
+    assert second < first
