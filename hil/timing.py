@@ -514,6 +514,9 @@ def measure_isr(isr, vectors, state, params, outputs=None, *, repeats: int = 5, 
                           vectors, float(host_to_target), overhead)
 
 
+_GIL_CALL = re.compile(r"\b(?:call|invoke)\b.*@(?:numba_gil_ensure|PyGILState_Ensure)\(")
+
+
 def object_mode_calls(spec, inputs, state, params, outputs) -> list[str]:
     """Calls into the Python interpreter (numba.objmode blocks) in the ISR's compiled code.
 
@@ -525,9 +528,13 @@ def object_mode_calls(spec, inputs, state, params, outputs) -> list[str]:
     signature = tuple(numba.typeof(a) for a in (inputs, state, params, outputs))
     found = []
     for compiled in purity._compiled(spec.dispatcher, signature):
-        for line in compiled.ir.splitlines():
-            if re.search(r"\bcall\b.*@(numba_gil_ensure|PyGILState_Ensure)\(", line):
-                found.append(line.strip())
+        functions = purity._functions(compiled.ir)
+        # the ISR and what it calls, not numba's cpython wrapper (which, for nogil=True,
+        # itself releases and retakes the GIL around the call)
+        for name in purity._reachable(functions, compiled.root):
+            for line in functions[name]:
+                if _GIL_CALL.search(line):
+                    found.append(f"{purity.short_name(name)}: {line.strip()}")
     return found
 
 

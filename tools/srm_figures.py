@@ -7,8 +7,8 @@ as PNG files from runs of the srm-loria (unsaturated) and srm-loria-100v scenari
 
 Without --unsat/--sat the two scenarios are run with the in-process runner (about a second
 each); with them, the `signals.npz` of `hil run SCENARIO --out DIR` runs are plotted.
-Written: fig5_currents_unsat.png, fig6_voltages_unsat.png, fig7_currents_100v.png,
-fig8_voltages_100v.png, fig9_speed_unsat.png, fig10_speed_100v.png. Currents are the plant's
+Written: srm-fig5_currents_unsat.png, srm-fig6_voltages_unsat.png, srm-fig7_currents_100v.png,
+srm-fig8_voltages_100v.png, srm-fig9_speed_unsat.png, srm-fig10_speed_100v.png. Currents are the plant's
 true phase currents with the firmware's references (and a zoom on one commutation), the
 voltages are the plant's applied phase voltages (mean over each 100 us period), the speed
 is the plant's true w_M against the reference. A tool for people: imports hil and
@@ -117,12 +117,12 @@ def main(argv: list[str] | None = None) -> int:
     for key, s in runs.items():
         f_i, f_u, f_w = numbers[key]
         currents_figure(s, f"Fig. {f_i}: {labels[key]}: stator currents and references ({variant})",
-                        out / f"fig{f_i}_currents_{key}.png")
+                        out / f"srm-fig{f_i}_currents_{key}.png")
         voltages_figure(s, f"Fig. {f_u}: {labels[key]}: input voltages ({variant})",
-                        out / f"fig{f_u}_voltages_{key}.png")
+                        out / f"srm-fig{f_u}_voltages_{key}.png")
         speed_figure(s, f"Fig. {f_w}: {labels[key]}: velocity tracking ({variant})",
-                     out / f"fig{f_w}_speed_{key}.png")
-    for path in sorted(out.glob("fig*.png")):
+                     out / f"srm-fig{f_w}_speed_{key}.png")
+    for path in sorted(out.glob("srm-fig*.png")):
         print(path)
     return 0
 
