@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.bus.transport import open_bus, resolve_bus_spec
+from hil.bus.transport import open_bus, release_bus_spec, resolve_bus_spec
 from hil.errors import NodeError
 from hil.nodes.firmware_side import SLOW_DIVISOR
 from hil.nodes.host import HostSide
@@ -183,6 +183,7 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
             node.stop()
         if bus is not None:
             bus.shutdown()
+        release_bus_spec(concrete)
     result, facts = collect(scenario, parts, host, error, wall, spec, stats, options.realtime)
     return result, facts
 

@@ -77,14 +77,38 @@ def test_auto_says_why_when_vcan0_cannot_be_created(monkeypatch):
     monkeypatch.setattr(transport, "create_vcan", lambda iface="vcan0": (False, "cannot be set up (no permission)"))
     spec, description = resolve_bus_spec("auto")
     assert spec.transport == "local"
-    assert description == f"local:{spec.channel} (AF_CAN present but vcan0 cannot be set up (no permission))"
+    assert description == (f"local:{spec.channel} (AF_CAN present but no vcan could be set up "
+                           "(cannot be set up (no permission)))")
+
+
+def test_auto_creates_a_vcan_of_the_runs_own_and_release_deletes_it(monkeypatch):
+    created, commands = [], []
+    monkeypatch.setattr(transport, "has_socketcan", lambda: True)
+    monkeypatch.setattr(transport, "create_vcan", lambda iface: (created.append(iface) or True, "created and brought up"))
+    monkeypatch.setattr(transport.subprocess, "run", lambda cmd, **kw: commands.append(cmd))
+    a, description = resolve_bus_spec("auto")
+    b, _ = resolve_bus_spec("auto")
+    assert a.transport == b.transport == "socketcan" and a.channel != b.channel  # runs never share
+    assert created == [a.channel, b.channel] and "this run's own vcan" in description
+    transport.release_bus_spec(a)
+    transport.release_bus_spec(BusSpec("socketcan", "vcan0"))  # never deletes an interface it did not make
+    assert [c[1:] for c in commands] == [["link", "delete", "dev", a.channel]]
+
+
+def test_auto_falls_back_to_a_shared_vcan0_when_it_cannot_create_one(monkeypatch):
+    monkeypatch.setattr(transport, "has_socketcan", lambda: True)
+    monkeypatch.setattr(transport, "create_vcan", lambda iface: (False, "cannot be set up (no permission)"))
+    monkeypatch.setattr(transport, "vcan_available", lambda iface="vcan0": iface == "vcan0")
+    spec, description = resolve_bus_spec("auto")
+    assert spec == BusSpec("socketcan", "vcan0") and "would hear each other" in description
 
 
 def test_auto_matches_this_machine():
     spec, description = resolve_bus_spec("auto")
-    if vcan_available("vcan0"):
-        assert spec == BusSpec("socketcan", "vcan0")
-    elif not has_socketcan():
+    transport.release_bus_spec(spec)
+    if has_socketcan():
+        assert spec.transport in ("socketcan", "local")
+    else:
         assert spec.transport == "local" and "no AF_CAN" in description
     assert "\n" not in description
 

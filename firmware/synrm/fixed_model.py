@@ -142,6 +142,8 @@ class FixedModel:
         self.state["ovf"] = self.q.ovf
         self.outputs = {"cmp": [0, 0, 0], "gate_mode": 0, "drive_state": 0}
         self.slow_counter = [0, 0]
+        self.state["prot_trip_tick"] = -1
+        self.state["prot_last_alive"] = -1
 
     # ------------------------------------------------------------ current ISR
     def _encoder(self, count):
@@ -287,9 +289,31 @@ class FixedModel:
         return False
 
     def tick(self, inp: dict) -> None:
-        """The ISRs due at this tick, in the firmware's order (current, position, speed)."""
+        """The ISRs due at this tick, in the firmware's order (current, position, speed),
+        between the shared protection's checks (firmware.protection, its integer code run
+        as plain Python on these dicts)."""
+        self._protection(inp, after=False)
         self.current(inp)
         if self._due(0):
             self.position(inp)
         if self._due(1):
             self.speed(inp)
+        self._protection(inp, after=True)
+
+    def _protection(self, inp: dict, after: bool) -> None:
+        from types import SimpleNamespace
+
+        from firmware import protection
+        names = [n for n, _ in protection.STATE_FIELDS]
+        s = SimpleNamespace(**{n: self.state[n] for n in names})
+        p = SimpleNamespace(**self.p)
+        i = SimpleNamespace(**inp)
+        if after:
+            o = SimpleNamespace(**{k: (list(v) if isinstance(v, list) else v) for k, v in self.outputs.items()},
+                                fault_code=0)
+            protection.apply_trip.py_func([i], [s], [p], [o])
+            self.outputs.update(cmp=list(o.cmp), gate_mode=o.gate_mode, drive_state=o.drive_state)
+        else:
+            protection.check_inputs.py_func([i], [s], [p])
+        for n in names:
+            self.state[n] = int(getattr(s, n))

@@ -148,21 +148,36 @@ def create_vcan(iface: str = DEFAULT_VCAN) -> tuple[bool, str]:
 
 
 def resolve_bus_spec(spec: str | BusSpec) -> tuple[BusSpec, str]:
-    """The concrete transport for `spec` and a one-line description of the choice."""
+    """The concrete transport for `spec` and a one-line description of the choice.
+
+    `auto` with AF_CAN first tries a vcan interface of the run's own (`hil` + 8 hex, so
+    concurrent runs never hear each other; `release_bus_spec` deletes it), then an
+    existing vcan0 that is up (shared with every run that picks it), else the local bus."""
     parsed = parse_bus_spec(spec) if isinstance(spec, str) else spec
     if parsed.transport != "auto":
         return parsed, f"{parsed} (as requested)"
     if not has_socketcan():
         reason = "no AF_CAN in this kernel"
-    elif vcan_available(DEFAULT_VCAN):
-        return BusSpec("socketcan", DEFAULT_VCAN), f"socketcan:{DEFAULT_VCAN} (AF_CAN present, {DEFAULT_VCAN} is up)"
     else:
-        ok, what = create_vcan(DEFAULT_VCAN)
+        own = "hil" + secrets.token_hex(4)
+        ok, what = create_vcan(own)
         if ok:
-            return BusSpec("socketcan", DEFAULT_VCAN), f"socketcan:{DEFAULT_VCAN} (AF_CAN present, {DEFAULT_VCAN} {what})"
-        reason = f"AF_CAN present but {DEFAULT_VCAN} {what}"
+            return BusSpec("socketcan", own), f"socketcan:{own} (AF_CAN present; this run's own vcan, {what})"
+        if vcan_available(DEFAULT_VCAN):
+            return (BusSpec("socketcan", DEFAULT_VCAN),
+                    f"socketcan:{DEFAULT_VCAN} (AF_CAN present, {DEFAULT_VCAN} is up; a vcan of the run's "
+                    f"own {what}, so concurrent runs on {DEFAULT_VCAN} would hear each other)")
+        reason = f"AF_CAN present but no vcan could be set up ({what})"
     local = BusSpec("local", new_channel_name())
     return local, f"{local} ({reason})"
+
+
+def release_bus_spec(spec: BusSpec) -> None:
+    """Undo what resolve_bus_spec set up for a run: delete a run's own vcan interface."""
+    if spec.transport == "socketcan" and re.fullmatch(r"hil[0-9a-f]{8}", spec.channel):
+        ip = shutil.which("ip")
+        if ip is not None:
+            subprocess.run([ip, "link", "delete", "dev", spec.channel], capture_output=True, timeout=10)
 
 
 def open_spec_args(spec: str | BusSpec) -> tuple[str, str]:

@@ -66,7 +66,6 @@ def _emit(inputs, outputs, gate, gate_buf, status_buf, alive):
     gate[3] = o.gate_mode
     tick = inputs[0].tick
     frames.pack_gate_command(tick, gate, gate_buf)
-    inputs[0].cmd_fresh = 0
     if tick % SLOW_DIVISOR == 0:
         frames.pack_drive_status(o.status_speed, o.status_torque, o.drive_state, o.fault_code,
                                  alive & 0xFF, status_buf)
