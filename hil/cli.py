@@ -20,6 +20,9 @@ COMMAND_MODULES = (
     "hil.commands.run",
     "hil.commands.nodes",
     "hil.commands.scenarios",
+    "hil.commands.bench",
+    "hil.commands.replay",
+    "hil.commands.trace",
 )
 
 

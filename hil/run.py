@@ -23,6 +23,7 @@ import numpy as np
 
 from hil.bus.transport import open_bus, release_bus_spec, resolve_bus_spec
 from hil.errors import NodeError
+from hil.faults import FaultPlan
 from hil.nodes.firmware_side import SLOW_DIVISOR
 from hil.nodes.host import HostSide
 from hil.nodes.inprocess import assemble_signals, board_config
@@ -169,7 +170,7 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
         wall0 = time.perf_counter()
         with TraceWriter(out, ts=scenario.tick) as trace:
             stats = host_loop(bus, host, ticks, trace, watch=watch, progress=progress,
-                              timeout=options.timeout)
+                              timeout=options.timeout, plan=FaultPlan.of_scenario(scenario))
         for node in nodes:
             _join(node, 5.0)
         watch()
@@ -242,16 +243,22 @@ def collect(scenario, parts: Path, host: HostSide, error, wall, spec, stats, rea
         if p.exists():
             node_stats[role] = json.loads(p.read_text())
     counters = {}
+    fault_record = FaultPlan.of_scenario(scenario).record()  # the plant's own has the fired triggers
     if "plant" in node_stats:
-        counters.update({k: v for k, v in node_stats["plant"].items() if k not in ("ticks", "wall_time")})
+        fault_record = node_stats["plant"].get("faults", fault_record)
+        counters.update({k: v for k, v in node_stats["plant"].items()
+                         if k not in ("ticks", "wall_time", "faults")})
     if "firmware" in node_stats:
-        counters["firmware_unknown_frames"] = node_stats["firmware"].get("unknown_frames", 0)
+        fw = node_stats["firmware"]
+        counters.update({k: v for k, v in fw.items() if k.startswith("prot_") or k == "stale_samples"})
+        counters["firmware_unknown_frames"] = fw.get("unknown_frames", 0)
     if stats is not None:
         counters["host_unknown_frames"] = stats.unknown_frames
     result = RunResult(scenario=scenario, transport=spec, ticks=len(signals["t"]), wall_time=wall,
                        signals=signals, frames=None, timing=timing, isr_specs=firmware.isrs,
                        counters=counters, error=error)
-    facts = {"run": {"mode": "realtime" if realtime else "lock-step",
+    result.fault_record = fault_record
+    facts = {"run": {"mode": "realtime" if realtime else "lock-step", "faults": fault_record,
                      "first_tick_after_s": None if stats is None else stats.first_tick_wall,
                      "nodes": node_stats}}
     if stats is not None:

@@ -625,6 +625,8 @@ def validate(doc: dict, stem: str = "scenario") -> dict:
     _check_bus(out["bus"])
     out["faults"] = copy.deepcopy(doc.get("faults", {}))
     _plant_checks(out)
+    from hil.faults import check_faults  # the [faults] schema lives with the fault plan
+    check_faults(out)
     return out
 
 

@@ -29,7 +29,8 @@ from numba import njit
 from firmware import board
 from firmware.clock import monotonic_ns
 from firmware.scheduler import (N_BINS, T_BUDGET, T_COUNT, T_HIST, T_MAX, T_MIN,
-                                T_OVERRUNS, T_SUM, T_WORST_TICK, bin_lower_ns, due)
+                                T_OVERRUNS, T_SUM, T_WORST_TICK, bin_lower_ns, due,
+                                new_timing)
 
 PERCENTILES = (50.0, 99.0, 99.9)
 
@@ -45,7 +46,12 @@ def percentile_ns(hist: np.ndarray, q: float) -> float:
 
 
 def isr_statistics(timing: np.ndarray, specs, host_to_target: float = 1.0) -> list[dict]:
-    """One dict per ISR (figures in ns unless named otherwise)."""
+    """One dict per ISR (figures in ns unless named otherwise).
+
+    A record without columns (a run that failed before the firmware saved it) gives each
+    ISR zero calls and NaN figures."""
+    if timing.ndim != 2 or timing.shape[1] < T_HIST + N_BINS:
+        timing = new_timing([round(s.budget * 1e9) for s in specs])
     out = []
     for row, spec in zip(timing, specs):
         count = int(row[T_COUNT])

@@ -17,6 +17,8 @@ def add_parser(sub) -> None:
     p.add_argument("--in-process", action="store_true", help="no bus: the in-process runner (same frames)")
     p.add_argument("--no-progress", action="store_true", help="no progress line")
     p.add_argument("--no-plot", action="store_true", help="skip summary.png")
+    p.add_argument("--fault", action="append", default=[], metavar="'KIND key=value ...'",
+                   help="inject a fault (docs/faults.md), e.g. 'bus.drop frame=PlantSample at=0.5'; repeatable")
     p.add_argument("--timeout", type=float, default=10.0,
                    help="seconds of silence before a node counts as hung (default 10)")
     p.set_defaults(func=handle)
@@ -62,7 +64,9 @@ def handle(args) -> int:
     from hil.report import write_outputs
     from hil.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario, args.overrides)
+    from hil.faults import fault_override
+
+    scenario = load_scenario(args.scenario, list(args.overrides or []) + fault_override(args.fault))
     out = Path(args.out or Path("out") / scenario.name)
     out.mkdir(parents=True, exist_ok=True)
     progress = progress_printer(not args.no_progress and sys.stderr.isatty(), scenario.tick)
@@ -73,7 +77,7 @@ def handle(args) -> int:
         result = run(scenario, progress=(lambda k, n: progress(k, n, time.perf_counter() - t0))
                      if progress else None)
         result.frames.write_trace(out, scenario.tick)
-        facts = {"run": {"mode": "lock-step (in-process)"}}
+        facts = {"run": {"mode": "lock-step (in-process)", "faults": result.fault_record}}
     else:
         from hil.run import RunOptions, run_on_bus
 

@@ -88,7 +88,8 @@ def run_ticks(k0, k1, last_ms, ts, x, p, sp, rng, m, codes, y, gate, next_gate,
               fw_codes, fw_gate, sample_buf, gate_buf, status_buf, command_buf,
               raw, mode, scalars, rows, probe_rows, record_signals, record_frames,
               log_tick, log_id, log_len, log_data, log_n, profile, prof):
-    """Ticks k0..k1-1. scalars int64[3] = [status_alive, bad_gate_crc, stale_gates]."""
+    """Ticks k0..k1-1. scalars int64[5] = [status_alive, bad_gate_crc, stale_gates,
+    last latched gate tick, duplicate_gates]."""
     nx = x.shape[0]
     ny = y.shape[0]
     n_probe = probe_rows.shape[1]
@@ -118,7 +119,8 @@ def run_ticks(k0, k1, last_ms, ts, x, p, sp, rng, m, codes, y, gate, next_gate,
                 _log(log_tick, log_id, log_len, log_data, log_n, ms * SLOW,
                      DRIVE_COMMAND_ID, command_buf, DRIVE_COMMAND_LEN)
         # firmware: PlantSample(k) -> ISRs -> GateCommand(k) (+ DriveStatus on 1 kHz ticks)
-        _load_sample(sample_buf, inputs, fw_codes)
+        _load_sample(sample_buf, inputs, fw_codes, k - 1)
+        inputs[0].cmd_fresh = 0
         if slow_tick:
             _load_command(command_buf, inputs)
         firmware_tick(inputs, state, params, outputs, counters, timing, probe)
@@ -153,11 +155,14 @@ def run_ticks(k0, k1, last_ms, ts, x, p, sp, rng, m, codes, y, gate, next_gate,
         tick, ok = unpack_gate_command(gate_buf, next_gate)
         if not ok:
             scalars[1] += 1
+        elif tick == scalars[3]:
+            scalars[4] += 1
         elif tick != k & 0xFFFFFFFF:
             scalars[2] += 1
         else:
             for i in range(4):
                 gate[i] = next_gate[i]
+            scalars[3] = tick
         if profile:
             t1 = monotonic_ns()
             prof[3] += t1 - t0
@@ -275,7 +280,8 @@ def run_batch(scenario, *, ticks: int | None = None, record_frames: bool = True,
     rows = np.zeros((n_rows, len(plant_side.signal_names)), dtype=np.float64)
     probe_rows = np.zeros((n_rows, len(fw.firmware.probe_names)), dtype=np.float64)
     raw = np.ascontiguousarray(host.raw, dtype=np.int64)
-    scalars = np.zeros(3, dtype=np.int64)   # status_alive, bad_gate_crc, stale_gates
+    # status_alive, bad_gate_crc, stale_gates, last latched gate tick, duplicate_gates
+    scalars = np.array([0, 0, 0, -1, 0], dtype=np.int64)
     log_n = np.zeros(1, dtype=np.int64)
     prof = np.zeros(len(PROFILE_STAGES), dtype=np.int64)
     fw_codes = np.zeros(6, dtype=np.int32)
@@ -301,6 +307,9 @@ def run_batch(scenario, *, ticks: int | None = None, record_frames: bool = True,
             progress(k1, n)
     wall = time.perf_counter() - wall0
     plant.k = plant_side.k = n
+    fw.last_tick = n - 1
+    plant_side.bad_gate_crc, plant_side.stale_gates = int(scalars[1]), int(scalars[2])
+    plant_side.duplicate_gates = int(scalars[4])
     log.n = int(log_n[0])
     if record_frames:
         log.sort_canonical()
@@ -309,8 +318,12 @@ def run_batch(scenario, *, ticks: int | None = None, record_frames: bool = True,
 
     signals = inprocess.assemble_signals(scenario, host, plant_side.signal_names, rows,
                                          fw.firmware.probe_names, probe_rows)
-    return RunResult(
+    # the counters as inprocess.run reports them, from the same objects
+    result = RunResult(
         scenario=scenario, transport="in-process", ticks=n, wall_time=wall,
         signals=signals, frames=log if record_frames else None, timing=fw.timing.copy(),
         isr_specs=fw.firmware.isrs, counters={
-            "gate_crc_errors": int(scalars[1]), "stale_gates": int(scalars[2])})
+            "gate_crc_errors": plant_side.bad_gate_crc, "stale_gates": plant_side.stale_gates,
+            "duplicate_gates": plant_side.duplicate_gates, **fw.protection_counters()})
+    result.fault_record = plant_side.plan.record()  # report.json's run.faults (empty here)
+    return result

@@ -57,10 +57,14 @@ def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
             break
         if realtime:
             _sleep_until(wall0 + k * ts)
-        bus.send(_message(frames.PLANT_SAMPLE_ID, side.sample()))
+        for data in side.sample_frames():  # after the plan's PlantSample faults
+            bus.send(_message(frames.PLANT_SAMPLE_ID, data))
         sink.add(side.advance())
+        # the GateCommands that will answer (0 when the sample was dropped, or the
+        # firmware's answer is: the lock-step does not wait for what cannot come)
+        expected = side.expected_gates
         deadline = wall0 + (k + 1) * ts if realtime else time.perf_counter() + timeout
-        while True:
+        while expected > 0:
             remaining = deadline - time.perf_counter()
             if remaining <= 0:
                 if realtime:
@@ -72,9 +76,8 @@ def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
                 continue
             if msg.arbitration_id != frames.GATE_COMMAND_ID:
                 continue
-            outcome = side.latch(msg.data)
-            if outcome == LATCHED or outcome == BAD_CRC:  # a bad frame cannot be waited for
-                break
+            side.latch(msg.data)
+            expected -= 1
         stats.ticks = k + 1
     stats.wall_time = time.perf_counter() - wall0
     sink.close()
@@ -93,7 +96,7 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
     held = None  # a PlantSample waiting for its DriveCommand (lock-step)
     wall0 = time.perf_counter()
     last_frame = wall0
-    while ticks <= 0 or stats.ticks < ticks:
+    while True:  # until the last tick ran (ticks > 0), or for ever
         if stop is not None and stop.is_set():
             break
         msg = bus.recv(0.1)
@@ -116,18 +119,24 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
             if can_id not in frames.FRAMES:
                 stats.unknown_frames += 1
             continue
-        k = int.from_bytes(data[0:4], "little")
+        k = side.next_tick(data)  # the tick this frame would run (-1: none)
+        if k < 0:
+            side.plant_sample(data)  # counts it (stale or short), runs nothing
+            continue
         if not realtime and not side.command_ready(k):
             held = data
             continue
-        _, status_sent = side.plant_sample(data)
-        bus.send(_message(frames.GATE_COMMAND_ID, side.gate_buf))
-        if status_sent:
-            bus.send(_message(frames.DRIVE_STATUS_ID, side.status_buf))
+        k, status_sent = side.plant_sample(data)
+        for gate in side.out_gates:  # after the plan's GateCommand faults
+            bus.send(_message(frames.GATE_COMMAND_ID, gate))
+        for status in side.out_status:
+            bus.send(_message(frames.DRIVE_STATUS_ID, status))
         sink.add(side.probe[:len(sink.columns)])
         stats.ticks += 1
         if after_tick is not None:
             after_tick(k, side)
+        if ticks > 0 and k >= ticks - 1:
+            break  # the last tick (never faulted) ends the run
     stats.wall_time = time.perf_counter() - wall0
     sink.close()
     return stats

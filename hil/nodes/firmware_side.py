@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 
 from firmware.program import Firmware
+from hil.faults import FrameFaults
 from hil.wire import frames
 
 SLOW_DIVISOR = 10  # fast ticks per 1 kHz host period
@@ -25,19 +26,30 @@ MAX_PENDING = 8    # DriveCommands kept ahead of their millisecond
 
 
 @njit(cache=True, nogil=True)
-def _load_sample(buf, inputs, codes):
-    """PlantSample bytes -> input registers; returns the tick (-1 if the frame is short)."""
-    tick, ok = frames.unpack_plant_sample(buf, codes)
+def _load_sample(buf, inputs, codes, last_tick):
+    """PlantSample bytes -> input registers; returns the tick the firmware runs.
+
+    -1: a short frame (runs nothing); -2: a stale frame (a tick not after `last_tick`, a
+    late or repeated copy: runs nothing). A frame with a bad CRC runs the next tick
+    (`last_tick + 1`) with `sample_ok = 0` and the previous codes: its bytes are not
+    trusted, not even its tick."""
     if buf.shape[0] < frames.PLANT_SAMPLE_LEN:
         return np.int64(-1)
+    tick, ok = frames.unpack_plant_sample(buf, codes)
     r = inputs[0]
+    if not ok:
+        r.tick = last_tick + 1
+        r.sample_ok = 0
+        return r.tick
+    if last_tick >= 0 and tick <= last_tick:
+        return np.int64(-2)
     r.tick = tick
     for ch in range(4):
         r.adc[ch] = codes[ch]
     r.enc_count = codes[4]
     r.plant_status = codes[5]
-    r.sample_ok = 1 if ok else 0
-    return tick
+    r.sample_ok = 1
+    return np.int64(tick)
 
 
 @njit(cache=True, nogil=True)
@@ -81,12 +93,22 @@ def as_u8(data) -> np.ndarray:
 class FirmwareSide:
     """One firmware instance and its link buffers."""
 
-    def __init__(self, firmware: Firmware, firmware_cfg: dict, board_cfg: dict):
+    def __init__(self, firmware: Firmware, firmware_cfg: dict, board_cfg: dict, plan=None):
         self.firmware = firmware
+        # bus faults this side applies as a sender, and the host's DriveCommand faults it
+        # must know of so as not to wait for a command that will not come (hil.faults)
+        self.gate_faults = FrameFaults(plan, "GateCommand")
+        self.status_faults = FrameFaults(plan, "DriveStatus")
+        self.command_faults = FrameFaults(plan, "DriveCommand")
+        self.last_tick = -1       # the last tick run
+        self.stale_samples = 0    # PlantSamples refused as late or repeated copies
+        self.out_gates: list = []   # the GateCommand frames to send for the last tick run
+        self.out_status: list = []  # the DriveStatus frames to send for it
         (self.inputs, self.state, self.params, self.outputs,
          self.counters, self.timing, self.probe) = firmware.new_memory(firmware_cfg, board_cfg)
         self._tick = firmware.tick
         self._codes = np.zeros(6, dtype=np.int32)
+        self._probe_codes = np.zeros(6, dtype=np.int32)
         self._gate = np.zeros(4, dtype=np.int32)
         self.gate_buf = np.zeros(frames.GATE_COMMAND_LEN, dtype=np.uint8)
         self.status_buf = np.zeros(frames.DRIVE_STATUS_LEN, dtype=np.uint8)
@@ -107,7 +129,9 @@ class FirmwareSide:
 
     def command_ready(self, k: int) -> bool:
         """True unless tick k is a 1 kHz tick still waiting for its DriveCommand(k/10)."""
-        return k % SLOW_DIVISOR != 0 or ((k // SLOW_DIVISOR) & 0xFF) in self._pending
+        if k % SLOW_DIVISOR != 0 or ((k // SLOW_DIVISOR) & 0xFF) in self._pending:
+            return True
+        return bool(self.command_faults.idx) and self.command_faults.count(k) == 0  # dropped
 
     def _latch_command(self, k: int) -> None:
         alive = (k // SLOW_DIVISOR) & 0xFF
@@ -117,14 +141,31 @@ class FirmwareSide:
         if command is not None:
             _load_command(command, self.inputs)
 
+    def next_tick(self, data) -> int:
+        """The tick a PlantSample would run, without running it: its tick if its CRC is
+        good and it is newer than the last tick run, the next tick for a bad CRC, -1 for a
+        stale or short frame."""
+        buf = as_u8(data)
+        if len(buf) < frames.PLANT_SAMPLE_LEN:
+            return -1
+        tick, ok = frames.unpack_plant_sample(buf, self._probe_codes)
+        if not ok:
+            return self.last_tick + 1
+        return int(tick) if tick > self.last_tick else -1
+
     def plant_sample(self, data: np.ndarray) -> tuple[int, bool]:
         """Run tick k from PlantSample(k). Returns (k, status_sent).
 
         `gate_buf` then holds GateCommand(k) and, when status_sent, `status_buf` holds
         DriveStatus(k / 10). A short frame returns (-1, False) and runs nothing."""
-        k = int(_load_sample(as_u8(data), self.inputs, self._codes))
+        k = int(_load_sample(as_u8(data), self.inputs, self._codes, self.last_tick))
         if k < 0:
+            if k == -2:
+                self.stale_samples += 1
+            self.out_gates, self.out_status = [], []
             return k, False
+        self.last_tick = k
+        self.inputs[0]["cmd_fresh"] = 0
         if k % SLOW_DIVISOR == 0:
             self._latch_command(k)
         self._tick(self.inputs, self.state, self.params, self.outputs,
@@ -133,4 +174,27 @@ class FirmwareSide:
                           self.status_buf, self.status_alive))
         if sent:
             self.status_alive = (self.status_alive + 1) & 0xFF
+        if self.gate_faults.idx:
+            self.out_gates = self.gate_faults.send(k, self.gate_buf)
+        else:
+            self.out_gates = [self.gate_buf]
+        if not sent:
+            self.out_status = []
+        elif self.status_faults.idx:
+            self.out_status = self.status_faults.send(k, self.status_buf)
+        else:
+            self.out_status = [self.status_buf]
         return k, sent
+
+    def protection_counters(self) -> dict:
+        """The firmware's protection state (firmware.protection.REPORTED_STATE) and this
+        side's own counters, for report.json."""
+        from firmware.board import FAULT_NAMES
+        from firmware.protection import REPORTED_STATE
+
+        s = self.state[0]
+        out = {name: int(s[name]) for name in REPORTED_STATE if name in self.state.dtype.names}
+        if "prot_fault" in out:
+            out["prot_fault_name"] = FAULT_NAMES.get(out["prot_fault"], "unknown")
+        out["stale_samples"] = self.stale_samples
+        return out

@@ -18,8 +18,9 @@ from typing import Callable
 import numpy as np
 
 from hil.drives import firmware_for
-from hil.nodes.firmware_side import SLOW_DIVISOR, FirmwareSide
-from hil.nodes.host import HostSide
+from hil.nodes.firmware_side import SLOW_DIVISOR, FirmwareSide, as_u8
+from hil.faults import FaultPlan, FrameFaults
+from hil.nodes.host import LEAD, HostSide
 from hil.nodes.plant_side import PlantSide
 from hil.nodes.result import FrameLog, RunResult
 from hil.wire import frames
@@ -38,13 +39,50 @@ def board_config(scenario) -> dict:
 
 
 def make_sides(scenario):
-    """(PlantSide, FirmwareSide, HostSide) of a scenario."""
+    """(PlantSide, FirmwareSide, HostSide) of a scenario, sharing one fault plan."""
     fw_cfg = scenario.section("firmware")
     firmware = firmware_for(fw_cfg["name"])
-    plant = PlantSide(scenario)
-    fw = FirmwareSide(firmware, fw_cfg, board_config(scenario))
+    plan = FaultPlan.of_scenario(scenario)
+    plant = PlantSide(scenario, plan)
+    fw = FirmwareSide(firmware, fw_cfg, board_config(scenario), plan)
     host = HostSide(scenario.section("reference"), scenario.duration, SLOW_DIVISOR)
     return plant, fw, host
+
+
+class HostSender:
+    """The host's sending rule, shared by the in-process runner and `hil run`'s host:
+    DriveCommand(0..LEAD) to start, then, on seeing a frame of tick k, every command up
+    to millisecond k/10 + LEAD not sent yet (those of milliseconds already past, after a
+    silence, are skipped: no tick of theirs is left to run), through the plan's
+    DriveCommand faults."""
+
+    def __init__(self, host: HostSide, ticks: int, plan):
+        self.host = host
+        self.ticks = ticks
+        self.faults = FrameFaults(plan, "DriveCommand")
+        self.next_m = 0
+        self.last_m = (ticks - 1) // SLOW_DIVISOR
+
+    def _send(self, upto: int, first: int):
+        out = []
+        m = max(self.next_m, first)
+        while m <= min(upto, self.last_m):
+            for data in self.faults.send(m * SLOW_DIVISOR, self.host.command(m)):
+                out.append((m, data))
+            m += 1
+        self.next_m = max(self.next_m, m)
+        return out
+
+    def start(self) -> list:
+        """[(millisecond, bytes)] to send before the first tick."""
+        return self._send(LEAD, 0)
+
+    def seen(self, k: int) -> list:
+        """[(millisecond, bytes)] to send on seeing a frame of tick k."""
+        m = k // SLOW_DIVISOR
+        if m + LEAD < self.next_m:
+            return []
+        return self._send(m + LEAD, m)
 
 
 def assemble_signals(scenario, host, plant_names, plant_rows, probe_names, probe_rows) -> dict:
@@ -72,29 +110,42 @@ def run(scenario, *, ticks: int | None = None, record_frames: bool = True,
     probe = np.zeros((n, len(fw.firmware.probe_names)), dtype=np.float64)
     wall0 = time.perf_counter()
 
-    def send_command(m):
-        command = host.command(m)
-        fw.drive_command(command)
-        if log is not None:
-            log.add(m * SLOW_DIVISOR, frames.DRIVE_COMMAND_ID, command)
+    sender = HostSender(host, n, plant.plan)
+    gate_max = -1  # the newest GateCommand tick the firmware sent (places DriveStatus)
 
-    for m in host.initial_commands(n):
-        send_command(m)
+    def send_commands(commands):
+        for m, data in commands:
+            fw.drive_command(data)
+            if log is not None:
+                log.add(m * SLOW_DIVISOR, frames.DRIVE_COMMAND_ID, as_u8(data))
+
+    send_commands(sender.start())
     for k in range(n):
-        sample = plant.sample()
+        sent = plant.sample_frames()
         if log is not None:
-            log.add(k, frames.PLANT_SAMPLE_ID, sample)
-        m = host.command_due_after_sample(k, n)
-        if m >= 0:
-            send_command(m)
-        _, status_sent = fw.plant_sample(sample)
-        if log is not None:
-            log.add(k, frames.GATE_COMMAND_ID, fw.gate_buf)
-            if status_sent:
-                log.add(k, frames.DRIVE_STATUS_ID, fw.status_buf)
+            for data in sent:
+                log.add(int.from_bytes(data[0:4], "little"), frames.PLANT_SAMPLE_ID, as_u8(data))
+        if sent:
+            send_commands(sender.seen(max(int.from_bytes(d[0:4], "little") for d in sent)))
+        gates = []
+        for data in sent:
+            fw_k, _ = fw.plant_sample(data)
+            if fw_k < 0:
+                continue
+            for g in fw.out_gates:
+                gates.append(bytes(g))
+                gate_max = max(gate_max, int.from_bytes(g[0:4], "little"))
+                if log is not None:
+                    log.add(int.from_bytes(g[0:4], "little"), frames.GATE_COMMAND_ID, as_u8(g))
+            if log is not None:
+                for st in fw.out_status:
+                    log.add(status_tick(gate_max), frames.DRIVE_STATUS_ID, as_u8(st))
+        if gates:
+            send_commands(sender.seen(gate_max))
         probe[k] = fw.probe[:probe.shape[1]]
         rows[k] = plant.advance()
-        plant.latch(fw.gate_buf)
+        for g in gates:
+            plant.latch(g)
         if progress is not None and (k & 1023) == 0:
             progress(k, n)
     wall = time.perf_counter() - wall0
@@ -103,8 +154,17 @@ def run(scenario, *, ticks: int | None = None, record_frames: bool = True,
 
     signals = assemble_signals(scenario, host, plant.signal_names, rows,
                                fw.firmware.probe_names, probe)
-    return RunResult(
+    result = RunResult(
         scenario=scenario, transport="in-process", ticks=n, wall_time=wall,
         signals=signals, frames=log, timing=fw.timing.copy(),
         isr_specs=fw.firmware.isrs, counters={
-            "gate_crc_errors": plant.bad_gate_crc, "stale_gates": plant.stale_gates})
+            "gate_crc_errors": plant.bad_gate_crc, "stale_gates": plant.stale_gates,
+            "duplicate_gates": plant.duplicate_gates, **fw.protection_counters()})
+    result.fault_record = plant.plan.record()  # report.json's run.faults
+    return result
+
+
+def status_tick(gate_max: int) -> int:
+    """The trace tick of a DriveStatus: the 1 kHz tick of the newest GateCommand its
+    firmware sent before it (exact unless that GateCommand itself was suppressed)."""
+    return max(gate_max, 0) // SLOW_DIVISOR * SLOW_DIVISOR

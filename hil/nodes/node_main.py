@@ -16,16 +16,19 @@ import numpy as np
 
 from hil.bus.transport import open_bus
 from hil.drives import firmware_for
+from hil.faults import FaultPlan
 from hil.nodes.bus_nodes import firmware_loop, plant_loop
 from hil.nodes.firmware_side import FirmwareSide
 from hil.nodes.inprocess import board_config
 from hil.nodes.plant_side import PlantSide
 from hil.nodes.sink import RowSink
+from hil.timing import OverrunPolicy
 
 
 def _firmware_side(scenario) -> FirmwareSide:
     cfg = scenario.section("firmware")
-    return FirmwareSide(firmware_for(cfg["name"]), cfg, board_config(scenario))
+    return FirmwareSide(firmware_for(cfg["name"]), cfg, board_config(scenario),
+                        FaultPlan.of_scenario(scenario))
 
 
 def warm_up(scenario) -> None:
@@ -61,7 +64,8 @@ def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = F
     finally:
         sink.close()
         bus.shutdown()
-        facts = {"bad_gate_crc": side.bad_gate_crc, "stale_gates": side.stale_gates}
+        facts = {"bad_gate_crc": side.bad_gate_crc, "stale_gates": side.stale_gates,
+                 "duplicate_gates": side.duplicate_gates, "faults": side.plan.record()}
         _write_stats(parts, "plant", facts, locals().get("stats"))
     return facts
 
@@ -73,15 +77,22 @@ def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool 
     side = _firmware_side(scenario)
     parts = Path(parts)
     sink = RowSink(parts, "firmware", side.firmware.probe_names)
+    policy = None  # real time: what overruns do to the run (hil.timing.OverrunPolicy)
+    if realtime:
+        timing_cfg = scenario.section("timing")
+        policy = OverrunPolicy(side.firmware.isrs, timing_cfg["overrun_policy"], timing_cfg["grace_ticks"])
     bus, _ = open_bus(bus_spec)
     try:
         _ready(ready_line, on_ready)
-        stats = firmware_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout, stop=stop)
+        stats = firmware_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout, stop=stop,
+                              after_tick=policy)
     finally:
         sink.close()
         bus.shutdown()
         np.save(parts / "firmware.timing.npy", side.timing)
-        _write_stats(parts, "firmware", {}, locals().get("stats"))
+        facts = {"overrun_policy": policy.as_dict()} if policy else {}
+        facts.update(side.protection_counters())
+        _write_stats(parts, "firmware", facts, locals().get("stats"))
     return {}
 
 

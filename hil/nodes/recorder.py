@@ -17,12 +17,15 @@ import can
 
 from hil.errors import NodeError
 from hil.nodes.bus_nodes import _message
+from hil.faults import MAX_DELAY_TICKS
 from hil.nodes.firmware_side import SLOW_DIVISOR
+from hil.nodes.inprocess import HostSender, status_tick
 from hil.nodes.host import HostSide
 from hil.nodes.result import RANK as _RANK
 from hil.wire import frames
 
 IDLE_SLEEP = 200e-6  # [s] between batches when the bus is empty
+FLUSH_LAG = 2 * MAX_DELAY_TICKS  # [ticks] kept open behind the newest GateCommand
 
 
 class HostStats:
@@ -36,7 +39,7 @@ class HostStats:
 
 def host_loop(bus: can.BusABC, host: HostSide, ticks: int, trace, *,
               watch: Callable[[], None], progress: Callable[[int, float], None] | None = None,
-              timeout: float = 10.0) -> HostStats:
+              timeout: float = 10.0, plan=None) -> HostStats:
     """Drive and record a run of `ticks` ticks. `watch()` raises NodeError if a node died.
 
     `trace` has `record(tick, can_id, data)`. On any exit, the frames received so far are
@@ -58,14 +61,16 @@ def host_loop(bus: can.BusABC, host: HostSide, ticks: int, trace, *,
             for _, can_id, data in sorted(pending.pop(tick), key=lambda f: f[0]):
                 trace.record(tick, can_id, data)
 
-    def send_command(m):
-        command = bytes(host.command(m))
-        bus.send(_message(frames.DRIVE_COMMAND_ID, command))
-        keep(m * SLOW_DIVISOR, frames.DRIVE_COMMAND_ID, command)
+    sender = HostSender(host, ticks, plan)
+    gate_max = -1  # the newest GateCommand tick seen (places DriveStatus, see status_tick)
+
+    def send_commands(commands):
+        for m, command in commands:
+            bus.send(_message(frames.DRIVE_COMMAND_ID, command))
+            keep(m * SLOW_DIVISOR, frames.DRIVE_COMMAND_ID, command)
 
     try:
-        for m in host.initial_commands(ticks):
-            send_command(m)
+        send_commands(sender.start())
         while stats.last_tick < ticks - 1:
             msg = bus.recv(0.0)
             if msg is None:
@@ -91,16 +96,16 @@ def host_loop(bus: can.BusABC, host: HostSide, ticks: int, trace, *,
                 if stats.first_tick_wall is None:
                     stats.first_tick_wall = now - wall0
                 keep(k, can_id, msg.data)
-                m = host.command_due_after_sample(k, ticks)
-                if m >= 0:
-                    send_command(m)
+                send_commands(sender.seen(k))
             elif can_id == frames.GATE_COMMAND_ID:
                 k = int.from_bytes(msg.data[0:4], "little")
                 keep(k, can_id, msg.data)
-                stats.last_tick = max(stats.last_tick, k)
-                flush(k)
+                gate_max = max(gate_max, k)
+                stats.last_tick = gate_max
+                send_commands(sender.seen(k))
+                flush(gate_max - FLUSH_LAG)  # late (delayed) frames still find their tick
             elif can_id == frames.DRIVE_STATUS_ID:
-                keep(status_count * SLOW_DIVISOR, can_id, msg.data)
+                keep(status_tick(gate_max), can_id, msg.data)
                 status_count += 1
             else:  # a DriveCommand of another host
                 stats.unknown_frames += 1

@@ -168,7 +168,7 @@ class Divergence:
 
     def describe(self, labels=("recorded", "produced")) -> str:
         where = f"tick {self.tick} " if self.tick is not None else ""
-        at = f" (frame {self.recorded_at} of the trace)" if self.recorded_at else ""
+        at = f" ({labels[0]} frame {self.recorded_at})" if self.recorded_at else ""
         if self.note:
             return f"{where}{self.frame}{at}: {self.note}"
         first = self.signals[0]

@@ -1,0 +1,609 @@
+"""The benchmark of the whole emulator (`hil bench`): every speed figure and its target.
+
+Sits at the top of the harness, next to `hil.run`: it runs the compiled batch loop
+(`hil.nodes.batch`), `hil run` itself in subprocesses (lock-step and real time over the
+local bus, over SocketCAN where the kernel has it; warm and cold numba caches), and a
+profiled copy of the two bus node loops, and gathers in one dict (`run_bench`):
+
+    isr            per-ISR cost per call [ns], per firmware (from the firmware's own timing)
+    plant          plant cost per tick [ns] per motor and converter model (closed loop)
+    batch          in-process real-time factor of each shipped scenario (median of repeats)
+    targets_batch  srm-loria and synrm-speed-step, average and switching converter
+    recording      batch real-time factor with and without frame/signal recording
+    bus            lock-step real-time factor over the local bus (plant node loop time)
+    socketcan      the same over SocketCAN, or why not
+    realtime       missed-deadline rate of a --realtime run
+    first_tick     `hil run` start -> first tick [s], warm and cold numba cache
+    memory         peak resident memory [MB] of the host and of the largest node, short
+                   and long run (growth with run length)
+    breakdown      per tick of a bus run [us]: receive, decode, ISR, encode, send, plant, waiting
+    checks         every target: value, limit, met
+
+`format_table(results)` prints it for people; `hil bench --json` prints the dict. The
+closing note (`closing_note`) says, for each missed target, where the time goes.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+# the targets of issue 9, on the 2-core machine
+TARGET_BATCH_AVERAGE = 300.0     # [x real time] in-process, average converter
+TARGET_BATCH_SWITCHING = 100.0   # [x real time] in-process, switching converter
+TARGET_BUS_LOCKSTEP = 3.0        # [x real time] separate processes, local bus, 10 kHz
+TARGET_MISSED = 0.001            # missed-deadline fraction of a 1.0x --realtime run
+TARGET_FIRST_TICK = 3.0          # [s] `hil run` to the first tick, warm numba cache
+TARGET_RECORDING_COST = 0.20     # fraction of the batch real-time factor
+
+TARGET_SCENARIOS = ("srm-loria", "synrm-speed-step")
+MODELS = ("average", "switching")
+
+
+def _model_override(model: str) -> list[str]:
+    return [f'converter.model="{model}"']
+
+
+# ---------------------------------------------------------------------------------------
+# in-process: the compiled batch loop
+
+
+def bench_batch(names, repeats: int, max_duration: float | None) -> dict:
+    """In-process (compiled) real-time factor of each scenario in `names`."""
+    from hil.nodes.batch import batch_supported, run_batch
+    from hil.scenario import load_scenario
+
+    out = {}
+    for name in names:
+        overrides = [f"scenario.duration={max_duration}"] if max_duration else []
+        try:
+            scenario = load_scenario(name, overrides)
+        except Exception:  # a duration cap finer than the scenario allows: run it whole
+            scenario = load_scenario(name)
+        factors = [run_batch(scenario).realtime_factor for _ in range(repeats)]
+        median = statistics.median(factors)
+        out[name] = {"realtime_factor": median, "runs": factors,
+                     "simulated_s": scenario.duration,
+                     "engine": "python (fallback)" if batch_supported(scenario) else "compiled"}
+    return out
+
+
+def bench_targets_and_plant(repeats: int, duration: float) -> tuple[dict, dict, dict]:
+    """(batch factors of the target scenarios per model, plant ns/tick, ISR ns/call)."""
+    from hil.nodes.batch import run_batch
+    from hil.scenario import load_scenario
+    from hil.timing import isr_statistics
+
+    targets, plant, isr = {}, {}, {}
+    for name in TARGET_SCENARIOS:
+        for model in MODELS:
+            scenario = load_scenario(name, _model_override(model) + [f"scenario.duration={duration}"])
+            factors = [run_batch(scenario).realtime_factor for _ in range(repeats)]
+            profile = {}
+            result = run_batch(scenario, profile=profile)
+            per_tick = {stage: ns / result.ticks for stage, ns in profile.items()}
+            targets[f"{name}/{model}"] = {"realtime_factor": statistics.median(factors),
+                                          "runs": factors, "per_tick_ns": per_tick}
+            motor = scenario.section("motor")["kind"]
+            plant[f"{motor}/{model}"] = {"ns_per_tick": per_tick["plant"],
+                                         "sample_ns_per_tick": per_tick["sample"],
+                                         "scenario": name}
+            if model == "average":
+                fw = scenario.section("firmware")["name"]
+                isr[fw] = {s["name"]: {"mean_ns": s["mean_ns"], "p99_9_ns": s["p99_9_ns"],
+                                       "max_ns": s["max_ns"], "calls": s["calls"]}
+                           for s in isr_statistics(result.timing, result.isr_specs)}
+    # the fixed-point SynRM firmware's ISRs
+    scenario = load_scenario("synrm-speed-step", ['firmware.name="synrm-liu-fixed"',
+                                                  f"scenario.duration={duration}"])
+    result = run_batch(scenario)
+    isr["synrm-liu-fixed"] = {s["name"]: {"mean_ns": s["mean_ns"], "p99_9_ns": s["p99_9_ns"],
+                                          "max_ns": s["max_ns"], "calls": s["calls"]}
+                              for s in isr_statistics(result.timing, result.isr_specs)}
+    return targets, plant, isr
+
+
+def bench_recording(repeats: int, duration: float) -> dict:
+    """Batch real-time factor with every frame and signal recorded, and with none."""
+    from hil.nodes.batch import run_batch
+    from hil.scenario import load_scenario
+
+    out = {}
+    for name in TARGET_SCENARIOS:
+        scenario = load_scenario(name, [f"scenario.duration={duration}"])
+        full, bare = [], []
+        for _ in range(repeats):  # interleaved, so machine load hits both alike
+            full.append(run_batch(scenario).realtime_factor)
+            bare.append(run_batch(scenario, record_frames=False, record_signals=False).realtime_factor)
+        f, b = statistics.median(full), statistics.median(bare)
+        result = run_batch(scenario)
+        with tempfile.TemporaryDirectory() as tmp:  # writing them out, for the record
+            t0 = time.perf_counter()
+            result.frames.write_trace(tmp, scenario.tick)
+            np.savez(Path(tmp) / "signals.npz", **result.signals)
+            write_s = time.perf_counter() - t0
+        out[name] = {"recorded": f, "bare": b, "cost": max(0.0, 1.0 - f / b),
+                     "write_outputs_s": write_s, "simulated_s": scenario.duration}
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# `hil run` in a subprocess: bus runs, first tick, memory
+
+# Runs `hil run` in this very process, with two facts recorded on the side: the absolute
+# time of the first tick (the host's first PlantSample) and the peak resident memory of
+# this process (the host) and of its largest child (a node).
+_WRAPPER = r"""
+import json, resource, sys, time
+import hil.run
+from hil.cli import main
+first = {}
+original = hil.run.host_loop
+def host_loop(*args, **kwargs):
+    start = time.time()
+    stats = original(*args, **kwargs)
+    if stats.first_tick_wall is not None:
+        first["t"] = start + stats.first_tick_wall
+    return stats
+hil.run.host_loop = host_loop
+rc = main(sys.argv[1:])
+print("BENCH " + json.dumps({"rc": rc, "first_tick_time": first.get("t"),
+      "host_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+      "node_rss_kb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}))
+"""
+
+
+def hil_run(scenario: str, overrides, *, bus: str = "local", realtime: bool = False,
+            env: dict | None = None, timeout: float = 600.0) -> dict:
+    """Run `hil run` in a fresh process; its report's run facts plus the wrapper's."""
+    with tempfile.TemporaryDirectory(prefix="hil-bench-") as out:
+        cmd = [sys.executable, "-c", _WRAPPER, "run", scenario, "--bus", bus, "--out", out,
+               "--no-plot", "--no-progress"]
+        for o in overrides:
+            cmd += ["--set", o]
+        if realtime:
+            cmd.append("--realtime")
+        started = time.time()
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                              env={**os.environ, **(env or {})})
+        elapsed = time.time() - started
+        facts = {}
+        for line in proc.stdout.splitlines():
+            if line.startswith("BENCH "):
+                facts = json.loads(line[6:])
+        if proc.returncode != 0 or facts.get("rc") != 0:
+            tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+            raise RuntimeError(f"hil run {scenario} failed: {tail}")
+        report = json.loads((Path(out) / "report.json").read_text())
+    run = report["run"]
+    plant = run.get("nodes", {}).get("plant", {})
+    first = facts.get("first_tick_time")
+    return {
+        "ticks": run["ticks"], "simulated_s": run["simulated_time"],
+        "host_wall_s": run["wall_time"], "plant_wall_s": plant.get("wall_time"),
+        "realtime_factor": run["simulated_time"] / plant["wall_time"] if plant.get("wall_time") else None,
+        "missed_deadlines": plant.get("missed_deadlines"),
+        "first_tick_s": None if first is None else first - started,
+        "process_s": elapsed,
+        "host_rss_mb": facts.get("host_rss_kb", 0) / 1024,
+        "node_rss_mb": facts.get("node_rss_kb", 0) / 1024,
+    }
+
+
+def bench_bus(names, repeats: int, duration: float, bus: str = "local") -> dict:
+    out = {}
+    for name in names:
+        runs = [hil_run(name, [f"scenario.duration={duration}"], bus=bus) for _ in range(repeats)]
+        factors = [r["realtime_factor"] for r in runs]
+        out[name] = {"realtime_factor": statistics.median(factors), "runs": factors,
+                     "plant_us_per_tick": statistics.median(
+                         r["plant_wall_s"] / r["ticks"] * 1e6 for r in runs),
+                     "simulated_s": duration}
+    return out
+
+
+def bench_socketcan(duration: float) -> dict:
+    from hil.bus.transport import DEFAULT_VCAN, has_socketcan, vcan_available
+
+    if not has_socketcan():
+        return {"available": False, "why": "no AF_CAN in this kernel"}
+    if not vcan_available(DEFAULT_VCAN):
+        return {"available": False, "why": f"AF_CAN present but no {DEFAULT_VCAN} up"}
+    result = bench_bus(TARGET_SCENARIOS[:1], 1, duration, bus=f"socketcan:{DEFAULT_VCAN}")
+    return {"available": True, **result}
+
+
+def bench_realtime(duration: float) -> dict:
+    r = hil_run("srm-loria", [f"scenario.duration={duration}"], realtime=True)
+    missed = r["missed_deadlines"] or 0
+    return {"scenario": "srm-loria", "simulated_s": duration, "ticks": r["ticks"],
+            "missed_deadlines": missed, "missed_fraction": missed / max(r["ticks"], 1),
+            "plant_wall_s": r["plant_wall_s"]}
+
+
+def bench_first_tick(cold: bool) -> dict:
+    """`hil run` to its first tick: warm (the caches as they are, after one warming run)
+    and cold (empty numba and hil caches: everything compiles)."""
+    args = ("srm-loria", ["scenario.duration=0.01"])
+    warm_runs = []
+    hil_run(*args)  # fill the caches
+    for _ in range(3):
+        warm_runs.append(hil_run(*args)["first_tick_s"])
+    out = {"warm_s": statistics.median(warm_runs), "warm_runs": warm_runs, "cold_s": None}
+    if cold:
+        with tempfile.TemporaryDirectory(prefix="hil-bench-cache-") as cache:
+            env = {"NUMBA_CACHE_DIR": cache, "HIL_CACHE_DIR": cache}
+            out["cold_s"] = hil_run(*args, env=env)["first_tick_s"]
+    return out
+
+
+def bench_memory(short: float, long: float) -> dict:
+    a = hil_run("srm-loria", [f"scenario.duration={short}"])
+    b = hil_run("srm-loria", [f"scenario.duration={long}"])
+    return {"short_s": short, "long_s": long,
+            "host_mb": [a["host_rss_mb"], b["host_rss_mb"]],
+            "node_mb": [a["node_rss_mb"], b["node_rss_mb"]],
+            "node_growth_mb": b["node_rss_mb"] - a["node_rss_mb"],
+            "host_growth_mb": b["host_rss_mb"] - a["host_rss_mb"],
+            "signals_mb_long": _signal_bytes("srm-loria", long) / 2**20}
+
+
+def _signal_bytes(name: str, duration: float) -> int:
+    """What the host must hold anyway at the end: signals.npz's float64 rows."""
+    from hil.nodes.inprocess import make_sides
+    from hil.scenario import load_scenario
+
+    scenario = load_scenario(name, [f"scenario.duration={duration}"])
+    plant, fw, _ = make_sides(scenario)
+    columns = len(plant.signal_names) + len(fw.firmware.probe_names) + 2
+    return scenario.ticks * columns * 8
+
+
+# ---------------------------------------------------------------------------------------
+# the per-tick breakdown of a bus run (profiled copies of hil.nodes.bus_nodes' loops)
+
+BREAKDOWN_STAGES = ("receive", "decode", "isr", "encode", "send", "plant", "waiting")
+
+
+def _profiled_node(role: str, name: str, overrides, bus_spec: str, ticks: int, ready, results):
+    """A node process: the loop of hil.nodes.bus_nodes with perf_counter accumulators.
+
+    Same frames and order as the real loops; "waiting" is time spent in recv() that found
+    no frame queued at once (the peer still working), "receive" the recv() calls that did."""
+    from hil.bus.transport import open_bus
+    from hil.nodes import firmware_side as fws
+    from hil.nodes.bus_nodes import _message
+    from hil.nodes.node_main import _firmware_side, warm_up
+    from hil.nodes.plant_side import BAD_CRC, LATCHED, PlantSide
+    from hil.scenario import load_scenario
+    from hil.wire import frames
+
+    clock = time.perf_counter
+    acc = dict.fromkeys(BREAKDOWN_STAGES, 0.0)
+    scenario = load_scenario(name, overrides)
+    warm_up(scenario)
+    bus, _ = open_bus(bus_spec)
+
+    def recv(timeout):
+        t0 = clock()
+        msg = bus.recv(0.0)
+        if msg is not None:
+            acc["receive"] += clock() - t0
+            return msg
+        msg = bus.recv(timeout)
+        acc["waiting"] += clock() - t0
+        return msg
+
+    try:
+        if role == "plant":
+            side = PlantSide(scenario)
+            ready.set()
+            while True:  # start on the host's first DriveCommand
+                msg = bus.recv(10.0)
+                if msg is None or msg.arbitration_id == frames.DRIVE_COMMAND_ID:
+                    break
+            wall0 = clock()
+            for _ in range(ticks):
+                t0 = clock()
+                data = side.sample()
+                t1 = clock()
+                message = _message(frames.PLANT_SAMPLE_ID, data)
+                t2 = clock()
+                bus.send(message)
+                t3 = clock()
+                side.advance()
+                t4 = clock()
+                acc["plant"] += (t1 - t0) + (t4 - t3)
+                acc["encode"] += t2 - t1
+                acc["send"] += t3 - t2
+                while True:
+                    msg = recv(10.0)
+                    if msg is None:
+                        raise RuntimeError("plant: no GateCommand within 10 s")
+                    if msg.arbitration_id != frames.GATE_COMMAND_ID:
+                        continue
+                    t0 = clock()
+                    outcome = side.latch(msg.data)
+                    acc["decode"] += clock() - t0
+                    if outcome in (LATCHED, BAD_CRC):
+                        break
+        else:
+            side = _firmware_side(scenario)
+            ready.set()
+            held = None
+            done = 0
+            wall0 = None
+            while done < ticks:
+                msg = recv(10.0)
+                if msg is None:
+                    raise RuntimeError("firmware: no frame within 10 s")
+                if wall0 is None:  # the clock starts with the run, not with the start-up
+                    wall0 = clock()
+                    acc.update(dict.fromkeys(BREAKDOWN_STAGES, 0.0))
+                if msg.arbitration_id == frames.DRIVE_COMMAND_ID:
+                    t0 = clock()
+                    side.drive_command(msg.data)
+                    acc["decode"] += clock() - t0
+                    if held is None:
+                        continue
+                    data, held = held, None
+                elif msg.arbitration_id == frames.PLANT_SAMPLE_ID:
+                    data = msg.data
+                else:
+                    continue
+                t0 = clock()
+                k = int.from_bytes(data[0:4], "little")
+                if not side.command_ready(k):
+                    held = data
+                    acc["decode"] += clock() - t0
+                    continue
+                k = int(fws._load_sample(fws.as_u8(data), side.inputs, side._codes))
+                if k % fws.SLOW_DIVISOR == 0:
+                    side._latch_command(k)
+                t1 = clock()
+                side._tick(side.inputs, side.state, side.params, side.outputs,
+                           side.counters, side.timing, side.probe)
+                t2 = clock()
+                sent = bool(fws._emit(side.inputs, side.outputs, side._gate, side.gate_buf,
+                                      side.status_buf, side.status_alive))
+                if sent:
+                    side.status_alive = (side.status_alive + 1) & 0xFF
+                gate_msg = _message(frames.GATE_COMMAND_ID, side.gate_buf)
+                status_msg = _message(frames.DRIVE_STATUS_ID, side.status_buf) if sent else None
+                t3 = clock()
+                bus.send(gate_msg)
+                if status_msg is not None:
+                    bus.send(status_msg)
+                t4 = clock()
+                acc["decode"] += t1 - t0
+                acc["isr"] += t2 - t1
+                acc["encode"] += t3 - t2
+                acc["send"] += t4 - t3
+                done += 1
+        acc["wall"] = clock() - wall0
+        results.put((role, acc))
+    except Exception as exc:  # reported to the bench process, which names it
+        results.put((role, f"{type(exc).__name__}: {exc}"))
+    finally:
+        bus.shutdown()
+
+
+def bench_breakdown(name: str, duration: float) -> dict:
+    """Per-tick breakdown [us] of a lock-step bus run of `name`, plant and firmware node."""
+    from hil.bus.transport import new_channel_name, open_bus
+    from hil.nodes.firmware_side import SLOW_DIVISOR
+    from hil.nodes.host import HostSide
+    from hil.nodes.recorder import host_loop
+    from hil.scenario import load_scenario
+
+    overrides = [f"scenario.duration={duration}"]
+    scenario = load_scenario(name, overrides)
+    ticks = scenario.ticks
+    spec = f"local:{new_channel_name('bench')}"
+    ctx = multiprocessing.get_context("spawn")
+    results = ctx.Queue()
+    bus, _ = open_bus(spec, local_options={"busy_poll": 0.0})
+    procs = []
+    try:
+        for role in ("firmware", "plant"):
+            ready = ctx.Event()
+            proc = ctx.Process(target=_profiled_node, daemon=True,
+                               args=(role, name, overrides, spec, ticks, ready, results))
+            proc.start()
+            procs.append(proc)
+            if not ready.wait(120.0):
+                raise RuntimeError(f"profiled {role} node did not start")
+
+        class _NullTrace:
+            def record(self, tick, can_id, data):
+                pass
+
+        host = HostSide(scenario.section("reference"), scenario.duration, SLOW_DIVISOR)
+        host_loop(bus, host, ticks, _NullTrace(), watch=lambda: None, timeout=20.0)
+        got = dict(results.get(timeout=30.0) for _ in procs)
+    finally:
+        for proc in procs:
+            proc.join(5.0)
+            if proc.is_alive():
+                proc.terminate()
+        bus.shutdown()
+    out = {"scenario": name, "ticks": ticks}
+    for role, acc in got.items():
+        if isinstance(acc, str):
+            raise RuntimeError(f"profiled {role} node failed: {acc}")
+        per_tick = {stage: acc[stage] / ticks * 1e6 for stage in BREAKDOWN_STAGES}
+        per_tick["other"] = acc["wall"] / ticks * 1e6 - sum(per_tick.values())
+        per_tick["total"] = acc["wall"] / ticks * 1e6
+        out[role] = per_tick
+    out["realtime_factor"] = scenario.duration / got["plant"]["wall"]
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# all of it
+
+
+def run_bench(*, quick: bool = False, cold: bool = True, say=lambda line: None) -> dict:
+    """Every figure of the benchmark. quick: short runs, one repeat (for tests), no cold start."""
+    from hil.scenario import list_scenarios
+
+    repeats = 1 if quick else 5
+    dur = 0.05 if quick else 1.0
+    t_start = time.perf_counter()
+    res: dict = {"quick": quick, "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]}}
+    say("batch: target scenarios, ISR and plant costs")
+    res["targets_batch"], res["plant"], res["isr"] = bench_targets_and_plant(repeats, dur)
+    say("batch: every shipped scenario")
+    res["batch"] = bench_batch([n for n, _ in list_scenarios()], 1 if quick else 3,
+                               0.05 if quick else None)
+    say("batch: recording cost")
+    res["recording"] = bench_recording(repeats, dur)
+    say("bus: lock-step over the local bus")
+    res["bus"] = bench_bus(TARGET_SCENARIOS, 1 if quick else 3, 0.05 if quick else 1.0)
+    res["socketcan"] = bench_socketcan(0.05 if quick else 1.0)
+    say("bus: per-tick breakdown")
+    res["breakdown"] = bench_breakdown("srm-loria", 0.05 if quick else 0.5)
+    say("bus: --realtime run")
+    res["realtime"] = bench_realtime(0.05 if quick else 10.0)
+    say("start-up: first tick (warm" + (", cold" if cold else "") + ")")
+    res["first_tick"] = bench_first_tick(cold)
+    say("memory")
+    res["memory"] = bench_memory(0.05 if quick else 1.0, 0.2 if quick else 4.0)
+    res["checks"] = checks(res)
+    res["bench_wall_s"] = time.perf_counter() - t_start
+    return res
+
+
+def checks(res: dict) -> list[dict]:
+    """Each target of issue 9: what was measured, the limit, met or not."""
+    out = []
+
+    def check(what, value, limit, higher_is_better):
+        met = None if value is None else (value >= limit if higher_is_better else value <= limit)
+        out.append({"target": what, "value": value, "limit": limit,
+                    "direction": ">=" if higher_is_better else "<=", "met": met})
+
+    for name in TARGET_SCENARIOS:
+        for model in MODELS:
+            limit = TARGET_BATCH_AVERAGE if model == "average" else TARGET_BATCH_SWITCHING
+            check(f"batch {name} {model} [x]", res["targets_batch"][f"{name}/{model}"]["realtime_factor"],
+                  limit, True)
+    for name, r in res["bus"].items():
+        check(f"lock-step local bus {name} [x]", r["realtime_factor"], TARGET_BUS_LOCKSTEP, True)
+    check("--realtime missed deadlines [fraction]", res["realtime"]["missed_fraction"], TARGET_MISSED, False)
+    check("hil run to first tick, warm [s]", res["first_tick"]["warm_s"], TARGET_FIRST_TICK, False)
+    check("node memory growth, long vs short run [MB]", res["memory"]["node_growth_mb"], 5.0, False)
+    for name, r in res["recording"].items():
+        check(f"recording cost {name} [fraction]", r["cost"], TARGET_RECORDING_COST, False)
+    return out
+
+
+def format_table(res: dict) -> str:
+    lines = []
+    add = lines.append
+    add(f"hil bench ({'quick' if res['quick'] else 'full'}; {res['machine']['cpus']} CPUs, "
+        f"Python {res['machine']['python']}; {res['bench_wall_s']:.0f} s)")
+    add("")
+    add("ISR cost per call (mean / p99.9 / max, ns)")
+    for fw, isrs in res["isr"].items():
+        for isr, s in isrs.items():
+            add(f"  {fw:16} {isr:18} {s['mean_ns']:8.0f} {s['p99_9_ns']:8.0f} {s['max_ns']:8.0f}")
+    add("plant cost per tick, closed loop (integration / sensors, ns)")
+    for key, p in res["plant"].items():
+        add(f"  {key:18} {p['ns_per_tick']:8.0f} {p['sample_ns_per_tick']:8.0f}   ({p['scenario']})")
+    add("in-process batch, target scenarios (median x real time; per tick ns: "
+        "sample firmware plant record)")
+    for key, r in res["targets_batch"].items():
+        t = r["per_tick_ns"]
+        add(f"  {key:28} {r['realtime_factor']:8.1f}x   {t['sample']:5.0f} {t['firmware']:5.0f} "
+            f"{t['plant']:5.0f} {t['record']:5.0f}")
+    add("in-process batch, every shipped scenario (x real time)")
+    for name, r in res["batch"].items():
+        add(f"  {name:32} {r['realtime_factor']:8.1f}x  {r['engine']}")
+    add("recording (batch x real time: recorded / bare, cost; trace+npz write)")
+    for name, r in res["recording"].items():
+        add(f"  {name:20} {r['recorded']:7.1f} / {r['bare']:7.1f}  {100 * r['cost']:5.1f} %   "
+            f"write {r['write_outputs_s']:.2f} s for {r['simulated_s']:g} s")
+    add("lock-step over the local bus (plant node loop)")
+    for name, r in res["bus"].items():
+        add(f"  {name:20} {r['realtime_factor']:6.2f}x   {r['plant_us_per_tick']:6.1f} us/tick")
+    sc = res["socketcan"]
+    add("lock-step over SocketCAN: " + (
+        ", ".join(f"{n} {r['realtime_factor']:.2f}x" for n, r in sc.items() if isinstance(r, dict))
+        if sc.get("available") else f"not measured ({sc['why']})"))
+    b = res["breakdown"]
+    add(f"bus run per tick [us] ({b['scenario']}, {b['ticks']} ticks, profiled {b['realtime_factor']:.2f}x)")
+    add("  node      " + " ".join(f"{s:>8}" for s in BREAKDOWN_STAGES + ("other", "total")))
+    for role in ("plant", "firmware"):
+        add(f"  {role:9} " + " ".join(f"{b[role][s]:8.1f}" for s in BREAKDOWN_STAGES + ("other", "total")))
+    r = res["realtime"]
+    add(f"--realtime 1.0x, {r['simulated_s']:g} s: {r['missed_deadlines']} of {r['ticks']} deadlines "
+        f"missed ({100 * r['missed_fraction']:.3f} %)")
+    f = res["first_tick"]
+    cold = "not measured" if f["cold_s"] is None else f"{f['cold_s']:.2f} s"
+    add(f"hil run -> first tick: warm {f['warm_s']:.2f} s, cold numba cache {cold}")
+    m = res["memory"]
+    add(f"peak resident memory [MB], {m['short_s']:g} s / {m['long_s']:g} s run: node "
+        f"{m['node_mb'][0]:.0f} / {m['node_mb'][1]:.0f}, host {m['host_mb'][0]:.0f} / {m['host_mb'][1]:.0f} "
+        f"(the host holds the signals: {m['signals_mb_long']:.1f} MB at {m['long_s']:g} s)")
+    add("")
+    add("targets")
+    for c in res["checks"]:
+        v = "n/a" if c["value"] is None else f"{c['value']:.4g}"
+        verdict = {True: "met", False: "MISSED", None: "n/a"}[c["met"]]
+        add(f"  {c['target']:48} {v:>10} {c['direction']} {c['limit']:<8g} {verdict}")
+    return "\n".join(lines)
+
+
+def closing_note(res: dict) -> str:
+    """For every missed target: where the time goes (from the measured breakdowns)."""
+    notes = []
+    missed = [c for c in res["checks"] if c["met"] is False]
+    if not missed:
+        return "Every target met."
+    for c in missed:
+        t = c["target"]
+        if t.startswith("batch"):
+            key = "/".join(t.split()[1:3])
+            per = res["targets_batch"][key]["per_tick_ns"]
+            total = sum(per.values())
+            need = 1e9 * 100e-6 / c["limit"]  # [ns per tick] the target allows
+            shares = ", ".join(f"{s} {v:.0f} ns ({100 * v / total:.0f} %)" for s, v in per.items())
+            notes.append(f"{t}: {c['value']:.0f}x; a tick costs {total:.0f} ns against the "
+                         f"{need:.0f} ns the target allows: {shares}. 'firmware' is the ISRs plus the "
+                         "frame decode/encode (CRC-8 table loops) and the ISR timing record "
+                         "(2-4 clock reads and a histogram update per tick); 'plant' the RK4 "
+                         "sub-steps. Closing it needs fewer plant sub-steps per tick (or a "
+                         "cheaper flux model) and a firmware tick without per-call timing in batch.")
+        elif t.startswith("lock-step"):
+            b = res["breakdown"]
+            pl, fw = b["plant"], b["firmware"]
+            top = sorted(((v, s) for s, v in pl.items() if s not in ("total",)), reverse=True)[:3]
+            notes.append(f"{t}: {c['value']:.2f}x; the plant node spends {pl['total']:.0f} us per tick: "
+                         + ", ".join(f"{s} {v:.0f} us" for v, s in top)
+                         + f"; the firmware node {fw['isr']:.1f} us in its ISRs, {fw['encode']:.0f} us "
+                         f"encoding, {fw['send']:.0f} us sending, {fw['waiting']:.0f} us waiting. "
+                         "'waiting' is the other node's Python work plus the wake-ups: "
+                         "what closes the gap is fewer Python calls per frame (no can.Message "
+                         "per frame, recv without BusABC's filter layer) and not three processes "
+                         "busy on two cores.")
+        elif t.startswith("--realtime"):
+            notes.append(f"{t}: {100 * c['value']:.3f} % missed: ticks whose exchange took "
+                         "longer than 100 us (scheduling hiccups of a shared 2-core machine).")
+        elif t.startswith("hil run"):
+            notes.append(f"{t}: {c['value']:.2f} s: interpreter start, imports and numba cache "
+                         "loading in three processes, the nodes started one after the other.")
+        elif t.startswith("recording"):
+            notes.append(f"{t}: {100 * c['value']:.0f} %: the frame log copies 36 bytes and the "
+                         "signal rows ~30 float64 per tick.")
+        else:
+            notes.append(f"{t}: {c['value']}")
+    return "\n".join(notes)

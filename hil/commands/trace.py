@@ -1,0 +1,103 @@
+"""`hil trace info|decode|plot|diff`: look into CAN traces (.log, .blf, .asc).
+
+    hil trace info TRACE                      frames, ticks, duration, IDs, gaps, CRC errors
+    hil trace decode TRACE --out FILE.csv|FILE.npz [--frame NAME]
+    hil trace plot TRACE --signal FRAME.SIGNAL [--signal ...] --out FILE.png
+    hil trace diff A B [--tolerance FRAME.SIGNAL=X] [--tolerances FILE]
+
+Exit codes: info 0 for a clean trace, 1 when it found damage (listed by position); diff 0
+identical, 1 different; 2 a usage error (unreadable file, unknown frame or signal).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from hil.errors import ScenarioError, TraceError
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("trace", help="inspect, decode, plot or compare CAN traces")
+    tools = p.add_subparsers(dest="tool", required=True, parser_class=type(p))
+    info = tools.add_parser("info", help="frames, ticks, duration, IDs, gaps, CRC errors")
+    info.add_argument("trace")
+    info.add_argument("--max", type=int, default=20, help="problems listed (default 20)")
+    info.set_defaults(func=handle_info)
+    dec = tools.add_parser("decode", help="signals through the DBC to CSV or NPZ")
+    dec.add_argument("trace")
+    dec.add_argument("--out", required=True, help="FILE.csv or FILE.npz")
+    dec.add_argument("--frame", dest="frames", action="append", default=[], metavar="NAME",
+                     help="only this frame (PlantSample, GateCommand, ...), repeatable")
+    dec.set_defaults(func=handle_decode)
+    plot = tools.add_parser("plot", help="PNG of chosen signals")
+    plot.add_argument("trace")
+    plot.add_argument("--signal", dest="signals", action="append", default=[], metavar="FRAME.SIGNAL",
+                      help="a signal to plot, e.g. DriveStatus.speed, repeatable")
+    plot.add_argument("--out", required=True, help="FILE.png")
+    plot.set_defaults(func=handle_plot)
+    diff = tools.add_parser("diff", help="first divergence of two traces and a summary")
+    diff.add_argument("a")
+    diff.add_argument("b")
+    diff.add_argument("--tolerance", action="append", default=[], metavar="FRAME.SIGNAL=X")
+    diff.add_argument("--tolerances", action="append", default=[], metavar="FILE")
+    diff.set_defaults(func=handle_diff)
+
+
+def _load(path):
+    from hil.tracetools.load import load_trace
+
+    try:
+        return load_trace(path)
+    except TraceError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+def handle_info(args) -> int:
+    from hil.tracetools.inspect import format_info, inspect_trace
+
+    info = inspect_trace(_load(args.trace))
+    for line in format_info(info, args.trace, max_listed=max(0, args.max)):
+        print(line)
+    return 0 if info.clean else 1
+
+
+def handle_decode(args) -> int:
+    from hil.tracetools.decode import decode_trace, write_csv, write_npz
+
+    out = Path(args.out)
+    suffix = out.suffix.lower()
+    if suffix not in (".csv", ".npz"):
+        raise ScenarioError(f"--out: {out} must end in .csv or .npz")
+    decoded = decode_trace(_load(args.trace), args.frames)
+    try:
+        n = write_csv(decoded, out) if suffix == ".csv" else write_npz(decoded, out)
+    except OSError as exc:
+        raise ScenarioError(f"--out: cannot write {out}: {exc.strerror or exc}") from None
+    kinds = ", ".join(f"{name} {len(cols['frame'])}" for name, cols in decoded.columns.items())
+    print(f"{out}: {n} frames decoded ({kinds})")
+    if decoded.unknown:
+        print(f"  {decoded.unknown} frames not in the DBC skipped")
+    if decoded.wrong_length:
+        print(f"  {decoded.wrong_length} frames of the wrong length skipped (hil trace info)")
+    return 0
+
+
+def handle_plot(args) -> int:
+    from hil.tracetools.plot import plot_trace
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".png":
+        raise ScenarioError(f"--out: {out} must end in .png")
+    points = plot_trace(_load(args.trace), args.signals, out)
+    print(f"{out}: {len(args.signals)} signal(s), {points} points")
+    return 0
+
+
+def handle_diff(args) -> int:
+    from hil.tracetools.compare import Tolerances
+    from hil.tracetools.diff import diff_lines, diff_traces
+
+    tolerances = Tolerances.from_args(args.tolerance, args.tolerances)
+    comparison = diff_traces(_load(args.a), _load(args.b), tolerances)
+    for line in diff_lines(comparison, args.a, args.b):
+        print(line)
+    return 0 if comparison.identical else 1

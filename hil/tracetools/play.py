@@ -1,0 +1,152 @@
+"""Timed replay of a trace onto a live bus, like can-utils' canplayer (hil/tracetools).
+
+`play(trace, bus, options)` sends the trace's frames with their original spacing mapped
+onto the wall clock (`speed` times faster; 0: as fast as possible), `loops` times, the
+frames chosen by ID and by tick or time range. Each frame waits until its time: sleep to
+about 200 us before it, then spin (sleep alone wakes 50-100 us late), and one reused
+`can.Message` keeps the per-frame cost low. It measures its own timing error: lateness
+(time the send returned minus the frame's due time) p50 / p99 / max, and the error of the
+total duration (last send minus first, against the trace's span / speed).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from hil.errors import ScenarioError
+from hil.tracetools.load import Trace
+
+SPIN = 300e-6   # [s] closer than this to the due time: spin instead of sleeping
+WAKE = 200e-6   # [s] how far ahead of the due time a sleep aims
+
+
+@dataclass
+class PlayOptions:
+    speed: float = 1.0                 # 0: as fast as possible
+    loops: int = 1                     # 0: for ever (until `stop`)
+    ids: tuple = ()                    # only these CAN IDs (empty: all)
+    exclude_ids: tuple = ()
+    ticks: tuple | None = None         # (first, last) ticks, inclusive
+    time_range: tuple | None = None    # (start, end) [s] from the trace's first frame
+
+
+@dataclass
+class PlayStats:
+    frames: int
+    loops: int
+    wall_time: float              # [s] first send to last send
+    expected_time: float          # [s] the trace's span / speed (over every loop)
+    lateness: np.ndarray          # [s] per frame, due -> send returned
+
+    def percentile(self, q: float) -> float:
+        return float(np.percentile(self.lateness, q)) if len(self.lateness) else 0.0
+
+    @property
+    def duration_error(self) -> float:
+        """|wall - expected| / expected (0 when nothing is timed)."""
+        if self.expected_time <= 0:
+            return 0.0
+        return abs(self.wall_time - self.expected_time) / self.expected_time
+
+    def lines(self, timed: bool) -> list[str]:
+        rate = self.frames / self.wall_time if self.wall_time > 0 else 0.0
+        out = [f"played {self.frames} frames ({self.loops} loop(s)) in {self.wall_time:.3f} s "
+               f"({rate:,.0f} frames/s)"]
+        if timed:
+            out.append(f"  lateness p50 {self.percentile(50) * 1e6:.1f} us, p99 "
+                       f"{self.percentile(99) * 1e6:.1f} us, max {self.lateness.max() * 1e6:.1f} us"
+                       if len(self.lateness) else "  no frame timed")
+            out.append(f"  duration {self.wall_time:.6f} s for {self.expected_time:.6f} s expected: "
+                       f"error {self.duration_error * 100:.4f} %")
+        return out
+
+
+def select(trace: Trace, options: PlayOptions) -> Trace:
+    """The frames `options` choose, in file order."""
+    keep = np.ones(len(trace), dtype=bool)
+    if options.ids:
+        keep &= np.isin(trace.can_id, list(options.ids))
+    if options.exclude_ids:
+        keep &= ~np.isin(trace.can_id, list(options.exclude_ids))
+    if options.ticks is not None:
+        if trace.tick_period is None:
+            raise ScenarioError(f"{trace.path.name}: no PlantSample/GateCommand frames to tell ticks "
+                                f"by: use a time range")
+        first, last = options.ticks
+        keep &= (trace.ticks >= first) & (trace.ticks <= last)
+    if options.time_range is not None and len(trace):
+        start, end = options.time_range
+        rel = trace.t - trace.t[0]
+        keep &= (rel >= start) & (rel <= end)
+    chosen = trace.select(keep)
+    if len(chosen) == 0:
+        raise ScenarioError(f"{trace.path.name}: no frame left to play after the ID/tick/time filters")
+    return chosen
+
+
+def _wait_until(due: float) -> None:
+    while True:
+        remaining = due - time.perf_counter()
+        if remaining <= 0:
+            return
+        if remaining > SPIN:
+            time.sleep(remaining - WAKE)
+
+
+def play(trace: Trace, bus: can.BusABC, options: PlayOptions, stop=None) -> PlayStats:
+    """Send `trace`'s frames onto `bus` with their timing; returns what it achieved."""
+    if options.speed < 0 or not np.isfinite(options.speed):
+        raise ScenarioError(f"--speed must be >= 0 (0: as fast as possible), got {options.speed}")
+    if options.loops < 0:
+        raise ScenarioError(f"--loop must be >= 0 (0: for ever), got {options.loops}")
+    chosen = select(trace, options)
+    n = len(chosen)
+    payloads = [chosen.payload(i) for i in range(n)]
+    ids = chosen.can_id.tolist()
+    fds = chosen.is_fd.tolist()
+    extended = (chosen.can_id > 0x7FF).tolist()
+    rel = chosen.t - chosen.t[0]                       # [s] trace time from the first frame
+    steps = np.diff(np.unique(rel))
+    period = float(np.median(steps)) if len(steps) else 0.0  # [s] spacing between loops
+    span = float(rel[-1]) + period                     # [s] one loop of trace time
+    timed = options.speed > 0
+    due_offsets = (rel / options.speed).tolist() if timed else [0.0] * n
+    loop_time = span / options.speed if timed else 0.0
+    msg = can.Message(is_extended_id=False)
+    lateness = []
+    loops_done = 0
+    first_send = last_send = None
+    start = time.perf_counter() + 2e-3  # a little margin: the first frame is not late already
+    while options.loops == 0 or loops_done < options.loops:
+        base = start + loops_done * loop_time
+        for i in range(n):
+            if stop is not None and stop.is_set():
+                break
+            if timed:
+                due = base + due_offsets[i]
+                _wait_until(due)
+            msg.arbitration_id = ids[i]
+            msg.is_extended_id = extended[i]
+            msg.is_fd = fds[i]
+            msg.bitrate_switch = fds[i]
+            msg.data = payloads[i]
+            msg.dlc = len(payloads[i])
+            bus.send(msg)
+            now = time.perf_counter()
+            if timed:
+                lateness.append(now - due)
+            if first_send is None:
+                first_send = now
+            last_send = now
+        else:
+            loops_done += 1
+            continue
+        break
+    wall = (last_send - first_send) if first_send is not None else 0.0
+    expected = (loops_done * loop_time - period / options.speed) if timed and loops_done else 0.0
+    return PlayStats(frames=len(lateness) if timed else n * loops_done, loops=loops_done,
+                     wall_time=wall, expected_time=max(expected, 0.0),
+                     lateness=np.array(lateness, dtype=np.float64))

@@ -1,0 +1,137 @@
+"""`hil bench` (hil/bench.py, hil/commands/bench.py): it runs, and reports every figure.
+
+The targets themselves are checked by the benchmark on an idle machine, not here (the
+suite runs on a shared machine): these tests check that each piece measures what it
+claims, on its shortest meaningful run, and that the table, the checks and the closing
+note cover every figure. The end-to-end `hil bench --quick --json` (about 40 s) is the
+one test marked slow.
+"""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hil import bench
+from hil.cli import main
+
+
+def test_targets_and_plant_figures_are_consistent():
+    targets, plant, isr = bench.bench_targets_and_plant(repeats=1, duration=0.03)
+    assert set(targets) == {f"{n}/{m}" for n in bench.TARGET_SCENARIOS for m in bench.MODELS}
+    assert set(plant) == {"srm/average", "srm/switching", "synrm/average", "synrm/switching"}
+    for key, r in targets.items():
+        per_tick = sum(r["per_tick_ns"].values())  # [ns] of a profiled run
+        assert r["realtime_factor"] > 1.0, key     # compiled: far above real time
+        assert 50.0 < per_tick < 100e3, key        # a tick costs more than nothing, < 1 tick
+    # the ISRs of the three firmwares, each with calls and a cost
+    assert set(isr) == {"srm-pi2d", "synrm-liu", "synrm-liu-fixed"}
+    for fw, isrs in isr.items():
+        assert len(isrs) >= 2, fw
+        for name, s in isrs.items():
+            assert s["calls"] > 0 and 0 < s["mean_ns"] <= s["max_ns"], (fw, name)
+
+
+def test_recording_cost_is_a_fraction():
+    rec = bench.bench_recording(repeats=1, duration=0.03)
+    for name, r in rec.items():
+        assert 0.0 <= r["cost"] < 1.0
+        assert r["recorded"] > 0 and r["bare"] > 0 and r["write_outputs_s"] > 0
+
+
+def test_bus_run_breakdown_accounts_for_the_tick():
+    b = bench.bench_breakdown("srm-loria", 0.02)
+    assert b["ticks"] == 200
+    for role in ("plant", "firmware"):
+        stages = b[role]
+        assert all(stages[s] >= 0.0 for s in bench.BREAKDOWN_STAGES), (role, stages)
+        # the stages add up to the node's loop time (what is left is loop bookkeeping)
+        assert sum(stages[s] for s in bench.BREAKDOWN_STAGES) <= stages["total"] * 1.001
+        assert stages["other"] < 0.5 * stages["total"], (role, stages)
+    assert b["plant"]["plant"] > 0 and b["firmware"]["isr"] > 0
+    assert b["realtime_factor"] > 0
+
+
+def test_hil_run_wrapper_reports_first_tick_memory_and_realtime():
+    r = bench.hil_run("srm-loria", ["scenario.duration=0.01"], realtime=True)
+    assert r["ticks"] == 100
+    assert 0.0 < r["first_tick_s"] < r["process_s"]
+    assert r["host_rss_mb"] > 10 and r["node_rss_mb"] > 10
+    assert r["missed_deadlines"] is not None and 0 <= r["missed_deadlines"] <= 100
+
+
+def test_checks_and_table_cover_every_target(monkeypatch):
+    """A results dict of the bench's shape: every target is checked and printed."""
+    per_tick = dict.fromkeys(("sample", "firmware", "plant", "record"), 100.0)
+    res = {
+        "quick": True, "machine": {"cpus": 2, "python": "3"}, "bench_wall_s": 1.0,
+        "isr": {"fw": {"a": {"mean_ns": 100.0, "p99_9_ns": 200.0, "max_ns": 300.0, "calls": 5}}},
+        "plant": {"srm/average": {"ns_per_tick": 400.0, "sample_ns_per_tick": 100.0, "scenario": "s"}},
+        "targets_batch": {f"{n}/{m}": {"realtime_factor": 350.0 if m == "average" else 90.0,
+                                       "per_tick_ns": per_tick}
+                          for n in bench.TARGET_SCENARIOS for m in bench.MODELS},
+        "batch": {"s": {"realtime_factor": 100.0, "engine": "compiled"}},
+        "recording": {"s": {"recorded": 90.0, "bare": 100.0, "cost": 0.1, "write_outputs_s": 0.1,
+                            "simulated_s": 1.0}},
+        "bus": {"s": {"realtime_factor": 3.5, "plant_us_per_tick": 28.0}},
+        "socketcan": {"available": False, "why": "no AF_CAN"},
+        "breakdown": {"scenario": "s", "ticks": 10, "realtime_factor": 1.0,
+                      **{role: {s: 1.0 for s in bench.BREAKDOWN_STAGES + ("other", "total")}
+                         for role in ("plant", "firmware")}},
+        "realtime": {"simulated_s": 10.0, "ticks": 100000, "missed_deadlines": 200,
+                     "missed_fraction": 0.002},
+        "first_tick": {"warm_s": 2.0, "cold_s": 30.0},
+        "memory": {"short_s": 1, "long_s": 4, "node_mb": [100, 100], "host_mb": [200, 210],
+                   "node_growth_mb": 0.0, "signals_mb_long": 9.0},
+    }
+    res["checks"] = bench.checks(res)
+    verdict = {c["target"]: c["met"] for c in res["checks"]}
+    assert verdict["batch srm-loria average [x]"] is True
+    assert verdict["batch srm-loria switching [x]"] is False
+    assert verdict["lock-step local bus s [x]"] is True
+    assert verdict["--realtime missed deadlines [fraction]"] is False   # 0.2 % > 0.1 %
+    assert verdict["hil run to first tick, warm [s]"] is True
+    assert verdict["recording cost s [fraction]"] is True
+    table = bench.format_table(res)
+    for c in res["checks"]:
+        assert c["target"] in table
+    assert "MISSED" in table and "not measured (no AF_CAN)" in table
+    note = bench.closing_note(res)
+    assert "switching" in note and "missed" in note  # the missed ones, with where time goes
+    assert "hil run to first tick" not in note          # a met target gets no note
+
+
+def test_hil_bench_command_is_registered_and_refuses_bad_arguments(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--no-such-option"])
+    assert exc.value.code == 2
+    assert "unrecognized arguments" in capsys.readouterr().err
+
+
+def test_hil_bench_json_has_every_figure(monkeypatch, capsys):
+    """`hil bench --json` prints the dict run_bench returns, closing note included
+    (run_bench itself stubbed to its pieces' shortest runs: the pieces are tested above)."""
+    calls = {}
+
+    def fake_run_bench(*, quick, cold, say):
+        calls.update(quick=quick, cold=cold)
+        say("stub")
+        return {"checks": [], "quick": quick}
+
+    monkeypatch.setattr(bench, "run_bench", fake_run_bench)
+    assert main(["bench", "--json", "--quick", "--no-cold"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert calls == {"quick": True, "cold": False}
+    assert out["closing_note"] == "Every target met."
+
+
+@pytest.mark.slow
+def test_quick_bench_end_to_end_has_every_figure(capsys):
+    assert main(["bench", "--quick", "--no-cold", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("isr", "plant", "batch", "targets_batch", "recording", "bus", "socketcan",
+                "breakdown", "realtime", "first_tick", "memory", "checks", "closing_note"):
+        assert key in out, key
+    assert {c["target"] for c in out["checks"]} >= {
+        "--realtime missed deadlines [fraction]", "hil run to first tick, warm [s]"}
+    assert all(set(out["breakdown"][r]) >= set(bench.BREAKDOWN_STAGES) for r in ("plant", "firmware"))

@@ -1,0 +1,171 @@
+"""hil.timing: the run's ISR statistics, the overrun policy, and ISR inputs from a trace.
+
+- isr_statistics on a timing record filled with known durations: exact percentiles,
+  mean, load, worst tick, overruns, target-time figures.
+- OverrunPolicy on a fake firmware side: count, grace (start-up overruns excused), stop
+  (NodeError naming the ISR, the tick and the policy); bad settings refused.
+- Inputs from a recorded trace (must-show 3): an in-process run's trace.log gives, per ISR,
+  the inputs and the state of every call; replaying one recorded fast-ISR call from its
+  state reproduces the next recorded state exactly, and the trace-based measurement of
+  the SRM current ISR around its worst tick fits its budget.
+- report.json's isr_timing of a run holds every figure for every ISR.
+"""
+import numpy as np
+import pytest
+
+import firmware.srm as srm
+from firmware.scheduler import T_OVERRUNS, new_timing, record_call
+from hil.errors import NodeError, ScenarioError
+from hil.nodes.inprocess import board_config, run
+from hil.report import build_report
+from hil.scenario import load_scenario
+from hil.timing import (OverrunPolicy, isr_statistics, measure_isr, summary_lines,
+                        vectors_from_frames, vectors_from_trace)
+
+SPECS = srm.FIRMWARE.isrs  # srm.current (100 us, budget 20 us), srm.speed (1 ms, 200 us)
+
+
+def test_statistics_of_known_durations():
+    timing = new_timing([20_000, 200_000])
+    durations = np.arange(1, 1001) * 100  # 100 ns .. 100 us, one call per tick
+    for k, ns in enumerate(durations):
+        record_call(timing, 0, int(ns), k)
+    stats = isr_statistics(timing, SPECS, host_to_target=3.0)
+    s = stats[0]
+    assert s["calls"] == 1000 and s["min_ns"] == 100 and s["max_ns"] == 100_000
+    assert s["mean_ns"] == pytest.approx(durations.mean())
+    assert s["worst_tick"] == 999
+    assert s["overruns"] == int((durations > 20_000).sum()) == 800
+    assert s["p50_ns"] == pytest.approx(50_000, rel=0.012)  # log bins above 4 us: 1.1 %
+    assert s["p99_ns"] == pytest.approx(99_000, rel=0.012)
+    assert s["load"] == pytest.approx(durations.mean() / 100_000)
+    assert s["target"]["mean_ns"] == pytest.approx(3 * s["mean_ns"])
+    assert s["target"]["fits_period"] is False  # 3 x 100 us > 100 us
+    assert sum(s["histogram"]["counts"]) == 1000
+    assert stats[1]["calls"] == 0 and np.isnan(stats[1]["mean_ns"])
+    lines = summary_lines({"isrs": stats, "measurement_overhead": {"mean_ns": 25.0, "min_ns": 20.0}})
+    assert "p99.9" in lines[0] and "(tick 999)" in lines[0] and "overruns 800" in lines[0]
+    assert "target x3" in lines[0] and "no calls" in lines[1] and "25 ns" in lines[2]
+
+
+class FakeSide:
+    def __init__(self):
+        self.timing = new_timing([20_000, 200_000])
+
+
+def overrun(side, k, isr=0, ns=50_000):
+    record_call(side.timing, isr, ns, k)
+
+
+def test_count_policy_counts_every_overrun():
+    side, policy = FakeSide(), OverrunPolicy(SPECS, "count", grace_ticks=100)
+    for k in range(10):
+        if k in (2, 7):
+            overrun(side, k)
+        policy(k, side)
+    d = policy.as_dict()
+    assert d["grace_ticks"] == 0  # no grace under "count"
+    assert d["overruns_counted"] == {"srm.current": 2, "srm.speed": 0}
+    assert d["first_counted_tick"] == 2 and d["stopped_at_tick"] is None
+
+
+def test_grace_policy_excuses_start_up_overruns():
+    side, policy = FakeSide(), OverrunPolicy(SPECS, "grace", grace_ticks=5)
+    for k in range(10):
+        if k in (0, 1, 4, 8):
+            overrun(side, k)
+        policy(k, side)
+    d = policy.as_dict()
+    assert d["overruns_in_grace"]["srm.current"] == 3
+    assert d["overruns_counted"]["srm.current"] == 1 and d["first_counted_tick"] == 8
+    assert int(side.timing[0, T_OVERRUNS]) == 4  # the record itself still holds them all
+
+
+def test_stop_policy_stops_at_first_overrun_after_grace():
+    side, policy = FakeSide(), OverrunPolicy(SPECS, "stop", grace_ticks=3)
+    overrun(side, 1, isr=1, ns=300_000)
+    policy(1, side)  # in grace: no stop
+    policy(2, side)
+    overrun(side, 6, isr=1, ns=250_000)
+    with pytest.raises(NodeError) as err:
+        policy(6, side)
+    msg = str(err.value)
+    assert "ISR srm.speed overran its budget of 200 us at tick 6" in msg
+    assert "300.0 us, at tick 1" in msg and "overrun_policy = 'stop'" in msg and "\n" not in msg
+    assert policy.as_dict()["stopped_at_tick"] == 6
+
+
+def test_bad_policy_settings_are_refused():
+    with pytest.raises(ValueError, match="overrun_policy must be one of count, grace, stop"):
+        OverrunPolicy(SPECS, "ignore")
+    with pytest.raises(ScenarioError, match="overrun_policy"):
+        load_scenario("srm-loria", ['timing.overrun_policy="sometimes"'])
+    with pytest.raises(ScenarioError, match="grace_ticks"):
+        load_scenario("srm-loria", ["timing.grace_ticks=-1"])
+    sc = load_scenario("srm-loria", ['timing.overrun_policy="grace"', "timing.grace_ticks=50"])
+    assert sc.section("timing")["grace_ticks"] == 50
+
+
+@pytest.fixture(scope="module")
+def srm_run(tmp_path_factory):
+    scenario = load_scenario("srm-loria", ["scenario.duration=0.15"])
+    result = run(scenario)
+    out = tmp_path_factory.mktemp("srm-trace")
+    result.frames.write_trace(out, scenario.tick)
+    return scenario, result, out / "trace.log"
+
+
+def test_inputs_from_a_recorded_trace(srm_run, isr_timing):
+    scenario, result, trace = srm_run
+    vectors = vectors_from_trace(trace, scenario)
+    fast, slow = vectors["srm.current"], vectors["srm.speed"]
+    assert len(fast) == result.ticks == 1500 and len(slow) == 150
+    assert np.array_equal(fast.ticks, np.arange(1500)) and np.array_equal(slow.ticks, np.arange(0, 1500, 10))
+    # the same vectors as from the run's own frames: the trace file loses nothing
+    direct = vectors_from_frames(scenario, ((c, p) for _, c, p in result.frames.rows()))
+    assert np.array_equal(direct["srm.current"].inputs, fast.inputs)
+    assert np.array_equal(direct["srm.current"].states, fast.states)
+    # the recorded registers are the PlantSample's codes of the trace
+    _, samples = result.frames.of_id(0x020)
+    adc_ia = samples[:, 4].astype(np.int32) | (samples[:, 5].astype(np.int32) << 8)
+    assert np.array_equal(fast.inputs["adc"][:, 0], adc_ia)
+    # the recorded state is the one the call found: replaying call k from it gives the state
+    # recorded for call k+1 (when no slow ISR ran in between), bit for bit
+    _, state, params, outputs, *_ = srm.FIRMWARE.new_memory(scenario.section("firmware"), board_config(scenario))
+    for k in (1, 333, 1234):
+        ins, st, out = fast.inputs[k:k + 1].copy(), fast.states[k:k + 1].copy(), fast.outputs[k:k + 1].copy()
+        srm.current_isr(ins, st, params, out)
+        for name in st.dtype.names:  # field by field: the aligned record has padding bytes
+            assert np.array_equal(st[name], fast.states[k + 1:k + 2][name]), (k, name)
+    # the realistic worst case: measure the calls around the slowest one, assert the budget
+    m = measure_isr(srm.current_isr, fast, state, params, outputs, repeats=3)
+    worst = m.statistics()["worst_tick"]
+    window = fast.between(max(0, worst - 50), worst + 50)
+    assert worst in window.ticks and "ticks" in window.source
+    checked = isr_timing.check(srm.current_isr, window, state, params, outputs, percentile=99.0)
+    assert checked.statistics()["p99_ns"] < 20e3
+    assert "trace" in checked.vectors.source
+
+
+def test_trace_errors_are_one_line(tmp_path):
+    scenario = load_scenario("srm-loria")
+    with pytest.raises(ValueError, match="does not exist"):
+        vectors_from_trace(tmp_path / "missing.log", scenario)
+    with pytest.raises(ValueError, match="no PlantSample frame"):
+        vectors_from_frames(scenario, [(0x100, bytes(8))])
+
+
+def test_report_holds_every_figure_for_every_isr(srm_run):
+    scenario, result, _ = srm_run
+    report = build_report(result, {"run": {"mode": "lock-step (in-process)"}})
+    t = report["isr_timing"]
+    assert [s["name"] for s in t["isrs"]] == ["srm.current", "srm.speed"]
+    keys = {"calls", "min_ns", "mean_ns", "p50_ns", "p99_ns", "p99_9_ns", "max_ns", "worst_tick",
+            "histogram", "budget_ns", "overruns", "load", "target"}
+    for s, calls in zip(t["isrs"], (1500, 150)):
+        assert keys <= set(s) and s["calls"] == calls
+        assert 0 < s["min_ns"] <= s["p50_ns"] <= s["p99_ns"] <= s["p99_9_ns"] <= s["max_ns"]
+        assert 0 <= s["worst_tick"] < 1500 and 0 < s["load"] < 1
+        assert sum(s["histogram"]["counts"]) == calls
+    assert t["measurement_overhead"]["min_ns"] > 0
+    assert "host_to_target" in t["assumption"] and t["overrun_policy"] is None
