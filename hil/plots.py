@@ -52,15 +52,21 @@ def summary_plot(result, report: dict, path) -> None:
     ax.grid(alpha=0.3)
 
     ax = axes[3]
-    for isr in report["isr_timing"]["isrs"]:
+    for n, isr in enumerate(report["isr_timing"]["isrs"]):
         h = isr["histogram"]
         if h["counts"]:
-            ax.step(np.asarray(h["bin_lower_ns"]) / 1e3, h["counts"], where="post",
+            color = f"C{n}"
+            ax.step(np.asarray(h["bin_lower_ns"]) / 1e3, h["counts"], where="post", color=color,
                     label=f"{isr['name']}: p99 {isr['p99_ns'] / 1e3:.2f} us, "
-                          f"max {isr['max_ns'] / 1e3:.1f} us, budget {isr['budget_ns'] / 1e3:.0f} us")
+                          f"max {isr['max_ns'] / 1e3:.1f} us (tick {isr['worst_tick']}), "
+                          f"budget {isr['budget_ns'] / 1e3:.0f} us, overruns {isr['overruns']}")
+            ax.axvline(isr["budget_ns"] / 1e3, color=color, ls="--", lw=0.8)  # its budget
+            ax.axvline(isr["p99_ns"] / 1e3, color=color, ls=":", lw=0.8)  # its p99
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("ISR execution time on the host [us]")
+    overhead = report["isr_timing"].get("measurement_overhead") or {}
+    ax.set_xlabel("ISR execution time on the host [us] (dashed: budget, dotted: p99; "
+                  f"clock read {overhead.get('mean_ns', float('nan')):.0f} ns included)")
     ax.set_ylabel("calls")
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)

@@ -8,8 +8,10 @@ the speed loop's first milliseconds, reference changes and the 4096-tick chunk b
 """
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,11 +89,9 @@ def test_without_recording_the_physics_is_the_same():
 def test_faults_fall_back_to_the_python_loop():
     doc = load_scenario("srm-loria", ["scenario.duration=0.02"]).to_dict()
     sections = {k: v for k, v in doc.items() if isinstance(v, dict)}
-    sections["faults"] = {"drop_gate": {"at": 0.01}}
-    try:
-        scenario = scenario_from_dict(sections, name="faulty")
-    except Exception as exc:  # the fault schema (issue 8) may refuse this table
-        pytest.skip(f"fault table not accepted: {exc}")
+    sections["faults"] = {"inject": [{"kind": "bus.drop", "frame": "PlantSample",
+                                      "at": 0.01, "count": 1}]}
+    scenario = scenario_from_dict(sections, name="faulty")
     reason = batch.batch_supported(scenario)
     assert reason is not None and "faults" in reason
     result = batch.run_batch(scenario)
@@ -123,12 +123,14 @@ def test_generated_loop_is_cached_across_processes(tmp_path):
     code = ("import time; from hil.scenario import load_scenario; from hil.nodes import batch; "
             "s = load_scenario('srm-loria'); t = time.perf_counter(); "
             "batch.run_batch(s, ticks=10); print(time.perf_counter() - t)")
-    env = {**__import__("os").environ, "HIL_CACHE_DIR": str(tmp_path)}
+    # numba's cache directory is the one `import hil` chose for these sources (hil.numba_cache)
+    env = {**os.environ, "HIL_CACHE_DIR": str(tmp_path)}
     first = float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
                                  capture_output=True, text=True).stdout)
     generated = list((tmp_path / "batch").glob("hil_batch_*.py"))
     assert len(generated) == 1
-    assert list((tmp_path / "batch" / "__pycache__").glob("*.nbi")), "numba wrote no cache index"
+    numba_dir = Path(os.environ.get("NUMBA_CACHE_DIR") or tmp_path / "batch" / "__pycache__")
+    assert list(numba_dir.rglob(f"{generated[0].stem}*.nbi")), "numba wrote no cache index"
     second = float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
                                   capture_output=True, text=True).stdout)
     assert second < first

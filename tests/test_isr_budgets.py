@@ -35,7 +35,8 @@ def test_every_shipped_isr_has_a_budget_test():
     for name in firmware_names():
         firmware_for(name)  # imports its package, which registers its ISRs
     assert set(RUNS) == set(firmware_names())
-    shipped = {spec.name for spec in firmware.isr.registered() if not spec.name.startswith("test.")}
+    shipped = {spec.name for spec in firmware.isr.registered()  # not users' (tests' own) ISRs
+               if spec.dispatcher.py_func.__module__.startswith("firmware.")}
     assert shipped <= {isr for _, isr in CASES}
     for spec in firmware.isr.registered():
         if spec.name in shipped:

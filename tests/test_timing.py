@@ -5,8 +5,8 @@
 - OverrunPolicy on a fake firmware side: count, grace (start-up overruns excused), stop
   (NodeError naming the ISR, the tick and the policy); bad settings refused.
 - Inputs from a recorded trace (must-show 3): an in-process run's trace.log gives, per ISR,
-  the inputs and the state of every call; replaying one recorded fast-ISR call from its
-  state reproduces the next recorded state exactly, and the trace-based measurement of
+  the inputs and the state of every call; replaying a recorded fast-ISR call from its
+  state reproduces the GateCommand the run sent, and the trace-based measurement of
   the SRM current ISR around its worst tick fits its budget.
 - report.json's isr_timing of a run holds every figure for every ISR.
 """
@@ -129,14 +129,15 @@ def test_inputs_from_a_recorded_trace(srm_run, isr_timing):
     _, samples = result.frames.of_id(0x020)
     adc_ia = samples[:, 4].astype(np.int32) | (samples[:, 5].astype(np.int32) << 8)
     assert np.array_equal(fast.inputs["adc"][:, 0], adc_ia)
-    # the recorded state is the one the call found: replaying call k from it gives the state
-    # recorded for call k+1 (when no slow ISR ran in between), bit for bit
+    # the recorded state is the one the call found: replaying call k from its recorded
+    # inputs, state and outputs gives the compare values and mode of the run's GateCommand(k)
     _, state, params, outputs, *_ = srm.FIRMWARE.new_memory(scenario.section("firmware"), board_config(scenario))
+    _, gates = result.frames.of_id(0x010)
     for k in (1, 333, 1234):
         ins, st, out = fast.inputs[k:k + 1].copy(), fast.states[k:k + 1].copy(), fast.outputs[k:k + 1].copy()
         srm.current_isr(ins, st, params, out)
-        for name in st.dtype.names:  # field by field: the aligned record has padding bytes
-            assert np.array_equal(st[name], fast.states[k + 1:k + 2][name]), (k, name)
+        cmp = gates[k, 4:10].view("<u2")
+        assert list(out[0]["cmp"]) == list(cmp) and out[0]["gate_mode"] == gates[k, 10], k
     # the realistic worst case: measure the calls around the slowest one, assert the budget
     m = measure_isr(srm.current_isr, fast, state, params, outputs, repeats=3)
     worst = m.statistics()["worst_tick"]

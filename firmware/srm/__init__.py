@@ -36,6 +36,9 @@ def tick(inputs, state, params, outputs, counters, timing, probe):
     current_isr(inputs, state, params, outputs)
     t1 = monotonic_ns()
     record_call(timing, 0, t1 - t0, k)
+    # the down-counter follows the tick number, so a missed ISR (a lost PlantSample) does
+    # not shift the speed loop off the ticks where the host's command is fresh
+    counters[1] = (SPEED_DIVISOR - k % SPEED_DIVISOR) % SPEED_DIVISOR
     if due(counters, 1, SPEED_DIVISOR):
         t0 = monotonic_ns()
         speed_isr(inputs, state, params, outputs)

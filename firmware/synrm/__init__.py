@@ -35,6 +35,10 @@ def tick(inputs, state, params, outputs, counters, timing, probe):
     t0 = monotonic_ns()
     current_isr(inputs, state, params, outputs)
     record_call(timing, 0, monotonic_ns() - t0, k)
+    # the down-counters follow the tick number: a missed ISR (a lost PlantSample) does
+    # not shift the 1 kHz loops off the ticks where the host's command is fresh
+    counters[1] = (SLOW_DIVISOR - k % SLOW_DIVISOR) % SLOW_DIVISOR
+    counters[2] = counters[1]
     if due(counters, 1, SLOW_DIVISOR):
         t0 = monotonic_ns()
         position_isr(inputs, state, params, outputs)

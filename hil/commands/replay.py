@@ -44,6 +44,8 @@ def add_parser(sub) -> None:
                    help="--onto: only this CAN ID (hex 0x... or decimal), repeatable")
     p.add_argument("--exclude-id", dest="exclude_ids", action="append", default=[], metavar="ID",
                    help="--onto: leave out this CAN ID, repeatable")
+    p.add_argument("--no-rt", action="store_true",
+                   help="--onto: do not ask for real-time (SCHED_FIFO) scheduling while playing")
     p.add_argument("--ticks", default=None, metavar="A:B", help="--onto: only ticks A to B (inclusive)")
     p.add_argument("--time", default=None, metavar="A:B", help="--onto: only seconds A to B from the trace's start")
     p.set_defaults(func=handle)
@@ -131,7 +133,8 @@ def _onto(args) -> int:
     options = PlayOptions(
         speed=0.0 if args.fast else args.speed, loops=args.loop,
         ids=tuple(parse_id(i) for i in args.ids), exclude_ids=tuple(parse_id(i) for i in args.exclude_ids),
-        ticks=parse_range(args.ticks, "ticks", int), time_range=parse_range(args.time, "time", float))
+        ticks=parse_range(args.ticks, "ticks", int), time_range=parse_range(args.time, "time", float),
+        realtime_priority=not args.no_rt)
     if not args.fast and not options.speed > 0:
         raise ScenarioError(f"--speed must be > 0 (or --fast), got {args.speed}")
     trace = _load(args.trace)

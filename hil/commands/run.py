@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 from hil.commands import scenario_args
+from hil.timing import summary_lines
 
 
 def add_parser(sub) -> None:
@@ -53,10 +54,8 @@ def print_summary(scenario, report: dict, out: Path, plot: bool) -> None:
     if metrics:
         print(f"  {metrics['quantity']} error: rms {metrics['error_rms']:.4g} {metrics['unit']}, "
               f"max {metrics['error_max_abs']:.4g} {metrics['unit']}")
-    for isr in report["isr_timing"]["isrs"]:
-        print(f"  ISR {isr['name']:<20} calls {isr['calls']:>7}  mean {isr['mean_ns'] / 1e3:6.2f} us"
-              f"  p99.9 {isr['p99_9_ns'] / 1e3:6.2f} us  max {isr['max_ns'] / 1e3:7.2f} us"
-              f"  budget {isr['budget_ns'] / 1e3:.0f} us  overruns {isr['overruns']}")
+    for line in summary_lines(report["isr_timing"]):
+        print(line)
     print(f"  outputs in {out}/: report.json trace.log trace.blf signals.npz{' summary.png' if plot else ''}")
 
 

@@ -233,6 +233,7 @@ def loop_for(firmware, plant) -> Callable:
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(source)
         os.replace(tmp, path)  # atomic: concurrent runs write the same text
+    _prune(directory, stem, keep=path)
     module_name = f"_hil_batch_{stem}_{digest}"
     spec = importlib.util.spec_from_file_location(module_name, path)
     module = importlib.util.module_from_spec(spec)
@@ -240,6 +241,17 @@ def loop_for(firmware, plant) -> Callable:
     spec.loader.exec_module(module)
     _LOADED[key] = module.run_ticks
     return module.run_ticks
+
+
+def _prune(directory: Path, stem: str, keep: Path, versions: int = 4) -> None:
+    """Remove the generated modules of older sources beyond the newest `versions`."""
+    old = sorted((p for p in directory.glob(f"hil_batch_{stem}_*.py") if p != keep),
+                 key=lambda p: p.stat().st_mtime, reverse=True)
+    for p in old[versions - 1:]:
+        try:
+            p.unlink()
+        except OSError:
+            pass  # another process pruned it first
 
 
 def batch_supported(scenario) -> str | None:

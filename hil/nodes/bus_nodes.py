@@ -94,6 +94,7 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
     stats = NodeStats()
     side.latest_only = realtime
     held = None  # a PlantSample waiting for its DriveCommand (lock-step)
+    rows = 0     # probe rows recorded: one per tick, missed ticks included
     wall0 = time.perf_counter()
     last_frame = wall0
     while True:  # until the last tick ran (ticks > 0), or for ever
@@ -126,12 +127,16 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
         if not realtime and not side.command_ready(k):
             held = data
             continue
+        while rows < k:  # ticks without a PlantSample: the probe holds, as in-process
+            sink.add(side.probe[:len(sink.columns)])
+            rows += 1
         k, status_sent = side.plant_sample(data)
         for gate in side.out_gates:  # after the plan's GateCommand faults
             bus.send(_message(frames.GATE_COMMAND_ID, gate))
         for status in side.out_status:
             bus.send(_message(frames.DRIVE_STATUS_ID, status))
         sink.add(side.probe[:len(sink.columns)])
+        rows += 1
         stats.ticks += 1
         if after_tick is not None:
             after_tick(k, side)

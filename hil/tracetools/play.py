@@ -4,12 +4,19 @@
 onto the wall clock (`speed` times faster; 0: as fast as possible), `loops` times, the
 frames chosen by ID and by tick or time range. Each frame waits until its time: sleep to
 about 200 us before it, then spin (sleep alone wakes 50-100 us late), and one reused
-`can.Message` keeps the per-frame cost low. It measures its own timing error: lateness
+`can.Message` keeps the per-frame cost low. On Linux it asks for real-time scheduling
+(SCHED_FIFO, priority 10) while it plays, where permitted (root, CAP_SYS_NICE or an
+RLIMIT_RTPRIO), and restores the previous policy after: on a loaded machine an ordinary
+process is preempted for whole time slices (measured: p99 lateness 153 ms at load 3 on 2
+cores, 116 us with SCHED_FIFO); the kernel's RT throttling still leaves the other
+processes their share. It measures its own timing error: lateness
 (time the send returned minus the frame's due time) p50 / p99 / max, and the error of the
 total duration (last send minus first, against the trace's span / speed).
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 from dataclasses import dataclass
 
@@ -21,6 +28,7 @@ from hil.tracetools.load import Trace
 
 SPIN = 300e-6   # [s] closer than this to the due time: spin instead of sleeping
 WAKE = 200e-6   # [s] how far ahead of the due time a sleep aims
+START_MARGIN = 50e-3  # [s] from the call to the first frame: the first sends pay one-off costs
 
 
 @dataclass
@@ -31,6 +39,7 @@ class PlayOptions:
     exclude_ids: tuple = ()
     ticks: tuple | None = None         # (first, last) ticks, inclusive
     time_range: tuple | None = None    # (start, end) [s] from the trace's first frame
+    realtime_priority: bool = True     # ask for SCHED_FIFO while playing (where permitted)
 
 
 @dataclass
@@ -40,6 +49,7 @@ class PlayStats:
     wall_time: float              # [s] first send to last send
     expected_time: float          # [s] the trace's span / speed (over every loop)
     lateness: np.ndarray          # [s] per frame, due -> send returned
+    scheduling: str = "normal"    # the scheduling policy it played under
 
     def percentile(self, q: float) -> float:
         return float(np.percentile(self.lateness, q)) if len(self.lateness) else 0.0
@@ -54,7 +64,7 @@ class PlayStats:
     def lines(self, timed: bool) -> list[str]:
         rate = self.frames / self.wall_time if self.wall_time > 0 else 0.0
         out = [f"played {self.frames} frames ({self.loops} loop(s)) in {self.wall_time:.3f} s "
-               f"({rate:,.0f} frames/s)"]
+               f"({rate:,.0f} frames/s), scheduling: {self.scheduling}"]
         if timed:
             out.append(f"  lateness p50 {self.percentile(50) * 1e6:.1f} us, p99 "
                        f"{self.percentile(99) * 1e6:.1f} us, max {self.lateness.max() * 1e6:.1f} us"
@@ -96,6 +106,28 @@ def _wait_until(due: float) -> None:
             time.sleep(remaining - WAKE)
 
 
+RT_PRIORITY = 10  # SCHED_FIFO priority: above every normal process, below the kernel's threads
+
+
+@contextlib.contextmanager
+def realtime_priority(wanted: bool):
+    """SCHED_FIFO for this thread while inside, where permitted; yields what it got."""
+    if not wanted or not hasattr(os, "sched_setscheduler"):
+        yield "normal"
+        return
+    try:
+        before_policy = os.sched_getscheduler(0)
+        before = os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+    except (OSError, AttributeError) as exc:
+        yield f"normal (no real-time priority: {getattr(exc, 'strerror', None) or exc})"
+        return
+    try:
+        yield f"SCHED_FIFO {RT_PRIORITY}"
+    finally:
+        os.sched_setscheduler(0, before_policy, before)
+
+
 def play(trace: Trace, bus: can.BusABC, options: PlayOptions, stop=None) -> PlayStats:
     """Send `trace`'s frames onto `bus` with their timing; returns what it achieved."""
     if options.speed < 0 or not np.isfinite(options.speed):
@@ -115,11 +147,25 @@ def play(trace: Trace, bus: can.BusABC, options: PlayOptions, stop=None) -> Play
     timed = options.speed > 0
     due_offsets = (rel / options.speed).tolist() if timed else [0.0] * n
     loop_time = span / options.speed if timed else 0.0
-    msg = can.Message(is_extended_id=False)
     lateness = []
+    with realtime_priority(options.realtime_priority and timed) as scheduling:
+        start = time.perf_counter() + START_MARGIN
+        loops_done, first_send, last_send = _send_all(
+            bus, options, stop, n, ids, extended, fds, payloads, due_offsets, loop_time,
+            start, timed, lateness)
+    wall = (last_send - first_send) if first_send is not None else 0.0
+    expected = (loops_done * loop_time - period / options.speed) if timed and loops_done else 0.0
+    return PlayStats(frames=len(lateness) if timed else n * loops_done, loops=loops_done,
+                     wall_time=wall, expected_time=max(expected, 0.0),
+                     lateness=np.array(lateness, dtype=np.float64), scheduling=scheduling)
+
+
+def _send_all(bus, options, stop, n, ids, extended, fds, payloads, due_offsets, loop_time,
+              start, timed, lateness):
+    """The send loop: every loop, every frame at its due time; appends to `lateness`."""
+    msg = can.Message(is_extended_id=False)
     loops_done = 0
     first_send = last_send = None
-    start = time.perf_counter() + 2e-3  # a little margin: the first frame is not late already
     while options.loops == 0 or loops_done < options.loops:
         base = start + loops_done * loop_time
         for i in range(n):
@@ -145,8 +191,4 @@ def play(trace: Trace, bus: can.BusABC, options: PlayOptions, stop=None) -> Play
             loops_done += 1
             continue
         break
-    wall = (last_send - first_send) if first_send is not None else 0.0
-    expected = (loops_done * loop_time - period / options.speed) if timed and loops_done else 0.0
-    return PlayStats(frames=len(lateness) if timed else n * loops_done, loops=loops_done,
-                     wall_time=wall, expected_time=max(expected, 0.0),
-                     lateness=np.array(lateness, dtype=np.float64))
+    return loops_done, first_send, last_send
