@@ -276,10 +276,14 @@ BREAKDOWN_STAGES = ("receive", "decode", "isr", "encode", "send", "plant", "wait
 def _profiled_node(role: str, name: str, overrides, bus_spec: str, ticks: int, ready, results):
     """A node process: the loop of hil.nodes.bus_nodes with perf_counter accumulators.
 
-    Same frames and order as the real loops; "waiting" is time spent in recv() that found
-    no frame queued at once (the peer still working), "receive" the recv() calls that did."""
+    Same frames and order as the real loops. "waiting": time in recv() calls that found no
+    frame queued at once (the peer still working, or the wake-up); "receive": the recv()
+    calls that did; "decode": the side's own frame work (unpack, latch, and on the
+    firmware node `FirmwareSide.plant_sample` minus the ISRs: unpack, command latch, pack
+    of the GateCommand bytes); "isr": the ISRs (the firmware's own timing record);
+    "encode": can.Message construction; "send": bus.send; "plant": sample + integrate."""
+    from firmware.scheduler import T_SUM
     from hil.bus.transport import open_bus
-    from hil.nodes import firmware_side as fws
     from hil.nodes.bus_nodes import _message
     from hil.nodes.node_main import _firmware_side, warm_up
     from hil.nodes.plant_side import BAD_CRC, LATCHED, PlantSide
@@ -365,28 +369,22 @@ def _profiled_node(role: str, name: str, overrides, bus_spec: str, ticks: int, r
                     held = data
                     acc["decode"] += clock() - t0
                     continue
-                k = int(fws._load_sample(fws.as_u8(data), side.inputs, side._codes))
-                if k % fws.SLOW_DIVISOR == 0:
-                    side._latch_command(k)
+                isr_before = int(side.timing[:, T_SUM].sum())
+                _, sent = side.plant_sample(data)
+                isr = (int(side.timing[:, T_SUM].sum()) - isr_before) * 1e-9  # [s] inside tick
                 t1 = clock()
-                side._tick(side.inputs, side.state, side.params, side.outputs,
-                           side.counters, side.timing, side.probe)
+                out = [_message(frames.GATE_COMMAND_ID, g)
+                       for g in getattr(side, "out_gates", [side.gate_buf])]
+                statuses = getattr(side, "out_status", [side.status_buf] if sent else [])
+                out += [_message(frames.DRIVE_STATUS_ID, st) for st in statuses]
                 t2 = clock()
-                sent = bool(fws._emit(side.inputs, side.outputs, side._gate, side.gate_buf,
-                                      side.status_buf, side.status_alive))
-                if sent:
-                    side.status_alive = (side.status_alive + 1) & 0xFF
-                gate_msg = _message(frames.GATE_COMMAND_ID, side.gate_buf)
-                status_msg = _message(frames.DRIVE_STATUS_ID, side.status_buf) if sent else None
+                for message in out:
+                    bus.send(message)
                 t3 = clock()
-                bus.send(gate_msg)
-                if status_msg is not None:
-                    bus.send(status_msg)
-                t4 = clock()
-                acc["decode"] += t1 - t0
-                acc["isr"] += t2 - t1
-                acc["encode"] += t3 - t2
-                acc["send"] += t4 - t3
+                acc["decode"] += (t1 - t0) - isr
+                acc["isr"] += isr
+                acc["encode"] += t2 - t1
+                acc["send"] += t3 - t2
                 done += 1
         acc["wall"] = clock() - wall0
         results.put((role, acc))
@@ -399,6 +397,7 @@ def _profiled_node(role: str, name: str, overrides, bus_spec: str, ticks: int, r
 def bench_breakdown(name: str, duration: float) -> dict:
     """Per-tick breakdown [us] of a lock-step bus run of `name`, plant and firmware node."""
     from hil.bus.transport import new_channel_name, open_bus
+    from hil.errors import NodeError
     from hil.nodes.firmware_side import SLOW_DIVISOR
     from hil.nodes.host import HostSide
     from hil.nodes.recorder import host_loop
@@ -426,9 +425,26 @@ def bench_breakdown(name: str, duration: float) -> dict:
             def record(self, tick, can_id, data):
                 pass
 
+        got = {}
+
+        def watch():  # a node that failed ends the run at once, naming its error
+            while not results.empty():
+                role, acc = results.get()
+                if isinstance(acc, str):
+                    raise RuntimeError(f"profiled {role} node failed: {acc}")
+                got[role] = acc
+            for proc in procs:
+                if proc.exitcode not in (None, 0):
+                    raise RuntimeError(f"a profiled node died (exit code {proc.exitcode})")
+
         host = HostSide(scenario.section("reference"), scenario.duration, SLOW_DIVISOR)
-        host_loop(bus, host, ticks, _NullTrace(), watch=lambda: None, timeout=20.0)
-        got = dict(results.get(timeout=30.0) for _ in procs)
+        try:
+            host_loop(bus, host, ticks, _NullTrace(), watch=watch, timeout=20.0)
+        except NodeError as exc:
+            raise RuntimeError(f"bus breakdown run: {exc}") from None
+        while len(got) < len(procs):
+            role, acc = results.get(timeout=30.0)
+            got[role] = acc
     finally:
         for proc in procs:
             proc.join(5.0)

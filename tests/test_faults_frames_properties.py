@@ -55,12 +55,14 @@ def test_one_flipped_bit_is_always_caught(tick, values, bit, _):
 
 @settings(max_examples=200, deadline=None)
 @given(ids, payloads)
-def test_dbc_decode_gives_a_dict_or_a_hil_error(can_id, data):
+def test_dbc_decode_gives_a_dict_or_a_one_line_error(can_id, data):
+    # hil.wire.dbc's contract: ValueError (or a HilError) with a one-line message naming the frame
     try:
         decoded = dbc.decode(can_id, data)
-    except HilError:
+    except (HilError, ValueError) as err:
+        assert str(err).startswith("decode: ") and "\n" not in str(err)
         return
-    assert isinstance(decoded, dict)
+    assert isinstance(decoded, dict) and decoded["_frame"] == frames.FRAMES[can_id][0]
 
 
 @pytest.fixture(scope="module")

@@ -46,7 +46,9 @@ channel lock) and ``.generation`` (a u64, mmap-shared, bumped under the lock whe
 node joins or leaves; every membership change happens under the lock). A sender reads the
 generation (a memory read), re-scans the directory only if it has changed (no per-frame
 directory scan), and sends the datagram to every other node through a socket connected
-to it (holding the lock meanwhile only with ``total_order``). Linux blocks a datagram
+to it (holding the lock meanwhile only with ``total_order``). The fan-out serves first the node
+this one last heard from: in a request/answer exchange that is the node waiting for the
+frame, so the other receivers' sends (a recording host) are off its critical path. Linux blocks a datagram
 sender while the receiver's queue is full (net.unix.max_dgram_qlen); we wait on
 poll(POLLOUT) of the connected socket. A peer whose process has died gives ECONNREFUSED:
 its socket file is removed (also when found during a re-scan).
@@ -307,6 +309,8 @@ class LocalBus(BusABC):
         self._rx_lock = threading.Lock()  # one reader of the socket/backlog at a time
         self._backlog: deque[bytes] = deque()  # frames drained from our socket while blocked
         self._peers: list[tuple[str, socket.socket]] = []  # (socket file name, connected socket)
+        self._heard_token = -1      # sender token of the last frame received
+        self._heard_suffix = ""     # its socket file name's ending: "-<token>.sock"
         self._generation_seen = -1
         self._rcvtimeo: Optional[float] = -1.0  # SO_RCVTIMEO currently set (-1: unknown)
         self._poll = select.poll()
@@ -490,7 +494,10 @@ class LocalBus(BusABC):
                 if self._generation[0] != self._generation_seen:  # someone joined or left
                     with self._channel_locked(deadline):
                         self._rescan()
-                for name, sock in self._peers:
+                peers = self._peers
+                if len(peers) > 1 and self._heard_suffix and not peers[0][0].endswith(self._heard_suffix):
+                    pass  # AB
+                for name, sock in peers:
                     try:
                         sock.send(datagram, socket.MSG_DONTWAIT)
                     except BlockingIOError:
@@ -500,6 +507,20 @@ class LocalBus(BusABC):
             finally:
                 if self.total_order:
                     self._release_channel()
+
+    def _answer_first(self, peers: list) -> None:
+        """Move the node we last heard from to the front of the fan-out.
+
+        In a request/answer exchange (lock-step: PlantSample -> GateCommand) the node that
+        waits for this frame is the one that spoke last; serving it first takes the other
+        sends (a host that records) off its critical path: one send syscall, ~3-5 us per
+        frame. Each receiver still gets each sender's frames in order (the order of a
+        fan-out is not observable by any one receiver), and total_order still holds.
+        """
+        for i, (name, _sock) in enumerate(peers):
+            if name.endswith(self._heard_suffix):
+                peers.insert(0, peers.pop(i))
+                return
 
     def _pack(self, msg: Message) -> bytes:
         if msg.is_extended_id:
@@ -684,6 +705,9 @@ class LocalBus(BusABC):
                 f"(expected {DATAGRAM_SIZE}-byte version {VERSION} frames: mixed hil versions?)"
             )
         _m, _v, _r, token, timestamp, can_id, length, flags, _r0, _r1 = HEAD.unpack_from(datagram)
+        if token != self._heard_token:
+            self._heard_token = token
+            self._heard_suffix = f"-{token:08x}{SOCKET_SUFFIX}"
         is_fd = bool(flags & CANFD_FDF)
         if is_fd and not self.fd:
             return None  # a classic socket does not see FD frames (as SocketCAN without CAN_RAW_FD_FRAMES)

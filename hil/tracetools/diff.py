@@ -1,7 +1,8 @@
 """Two traces compared frame by frame (hil/tracetools): `hil trace diff A B`.
 
-Frames are paired by kind: PlantSample and GateCommand by their tick, DriveCommand,
-DriveStatus and frames not in the DBC by their order among the frames of their ID. Pairs
+Frames are paired by kind: PlantSample and GateCommand by their tick, DriveCommand and
+DriveStatus by their order among the frames of their ID; frames not in the DBC are
+counted and skipped. Pairs
 are compared in tick order with `compare.Comparison` (DBC signals, optional tolerances),
 so the first divergence is the earliest; a frame present in one trace only counts as a
 difference. Timestamps are not compared (ASC and candump traces differ in time origin).
@@ -11,6 +12,7 @@ from __future__ import annotations
 from hil.nodes.result import RANK
 from hil.tracetools.compare import Comparison, Tolerances
 from hil.tracetools.load import TICK_IDS, Trace
+from hil.wire import frames
 
 LABELS = ("A", "B")
 
@@ -22,6 +24,8 @@ def _keys(trace: Trace) -> dict:
     ticks = trace.tick_in_payload
     for i in range(len(trace)):
         can_id = int(trace.can_id[i])
+        if can_id not in frames.FRAMES:
+            continue
         if can_id in TICK_IDS and ticks[i] >= 0:
             key = (can_id, "tick", int(ticks[i]))
         else:
@@ -35,6 +39,7 @@ def _keys(trace: Trace) -> dict:
 def diff_traces(a: Trace, b: Trace, tolerances: Tolerances | None = None) -> Comparison:
     """Compare trace B against trace A (A plays the recorded side)."""
     comparison = Comparison(tolerances or Tolerances())
+    comparison.skipped = tuple(sum(1 for i in t.can_id if int(i) not in frames.FRAMES) for t in (a, b))
     ka, kb = _keys(a), _keys(b)
     ticks_a, ticks_b = a.ticks, b.ticks
 
@@ -59,6 +64,9 @@ def diff_traces(a: Trace, b: Trace, tolerances: Tolerances | None = None) -> Com
 def diff_lines(comparison: Comparison, a_path, b_path) -> list[str]:
     lines = [f"A: {a_path}", f"B: {b_path}", f"tolerances: {comparison.tolerances.describe()}"]
     lines += comparison.summary_lines(LABELS)
+    skipped = getattr(comparison, "skipped", (0, 0))
+    if any(skipped):
+        lines.append(f"  frames not in the DBC (skipped): A {skipped[0]}, B {skipped[1]}")
     if comparison.first is None:
         lines.append("identical" if not any(c.tolerated for c in comparison.counts.values())
                      else "identical within tolerances")

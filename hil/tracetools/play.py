@@ -3,7 +3,7 @@
 `play(trace, bus, options)` sends the trace's frames with their original spacing mapped
 onto the wall clock (`speed` times faster; 0: as fast as possible), `loops` times, the
 frames chosen by ID and by tick or time range. Each frame waits until its time: sleep to
-about 200 us before it, then spin (sleep alone wakes 50-100 us late), and one reused
+shortly before it, then spin (sleep alone wakes tens of microseconds late), and one reused
 `can.Message` keeps the per-frame cost low. On Linux it asks for real-time scheduling
 (SCHED_FIFO, priority 10) while it plays, where permitted (root, CAP_SYS_NICE or an
 RLIMIT_RTPRIO), and restores the previous policy after: on a loaded machine an ordinary
@@ -11,7 +11,7 @@ process is preempted for whole time slices (measured: p99 lateness 153 ms at loa
 cores, 116 us with SCHED_FIFO); the kernel's RT throttling still leaves the other
 processes their share. It measures its own timing error: lateness
 (time the send returned minus the frame's due time) p50 / p99 / max, and the error of the
-total duration (last send minus first, against the trace's span / speed).
+total duration (last send minus the first frame's due time, against the trace's span / speed).
 """
 from __future__ import annotations
 
@@ -26,8 +26,14 @@ import numpy as np
 from hil.errors import ScenarioError
 from hil.tracetools.load import Trace
 
-SPIN = 300e-6   # [s] closer than this to the due time: spin instead of sleeping
-WAKE = 200e-6   # [s] how far ahead of the due time a sleep aims
+# (spin, wake) [s]: closer than `spin` to the due time, spin; else sleep until `wake` before
+# it. Measured sleep overshoot here: p50 70 us, p99 170-370 us normally; p50 20 us, p99
+# 50-85 us under SCHED_FIFO. Under SCHED_FIFO the player must sleep often: a task that
+# spins for ever is throttled by the kernel (sched_rt_runtime_us: 50 ms out of every
+# second), which made p99 lateness 37 ms over 10 s; sleeping 30-40 us of every 100 us
+# keeps it far below the limit.
+WAIT_NORMAL = (300e-6, 200e-6)
+WAIT_FIFO = (80e-6, 50e-6)
 START_MARGIN = 50e-3  # [s] from the call to the first frame: the first sends pay one-off costs
 
 
@@ -46,7 +52,7 @@ class PlayOptions:
 class PlayStats:
     frames: int
     loops: int
-    wall_time: float              # [s] first send to last send
+    wall_time: float              # [s] first frame's due time (untimed: first send) to last send
     expected_time: float          # [s] the trace's span / speed (over every loop)
     lateness: np.ndarray          # [s] per frame, due -> send returned
     scheduling: str = "normal"    # the scheduling policy it played under
@@ -97,13 +103,13 @@ def select(trace: Trace, options: PlayOptions) -> Trace:
     return chosen
 
 
-def _wait_until(due: float) -> None:
+def _wait_until(due: float, spin: float, wake: float) -> None:
     while True:
         remaining = due - time.perf_counter()
         if remaining <= 0:
             return
-        if remaining > SPIN:
-            time.sleep(remaining - WAKE)
+        if remaining > spin:
+            time.sleep(remaining - wake)
 
 
 RT_PRIORITY = 10  # SCHED_FIFO priority: above every normal process, below the kernel's threads
@@ -152,7 +158,7 @@ def play(trace: Trace, bus: can.BusABC, options: PlayOptions, stop=None) -> Play
         start = time.perf_counter() + START_MARGIN
         loops_done, first_send, last_send = _send_all(
             bus, options, stop, n, ids, extended, fds, payloads, due_offsets, loop_time,
-            start, timed, lateness)
+            start, timed, lateness, WAIT_FIFO if scheduling.startswith("SCHED_FIFO") else WAIT_NORMAL)
     wall = (last_send - first_send) if first_send is not None else 0.0
     expected = (loops_done * loop_time - period / options.speed) if timed and loops_done else 0.0
     return PlayStats(frames=len(lateness) if timed else n * loops_done, loops=loops_done,
@@ -161,7 +167,7 @@ def play(trace: Trace, bus: can.BusABC, options: PlayOptions, stop=None) -> Play
 
 
 def _send_all(bus, options, stop, n, ids, extended, fds, payloads, due_offsets, loop_time,
-              start, timed, lateness):
+              start, timed, lateness, wait):
     """The send loop: every loop, every frame at its due time; appends to `lateness`."""
     msg = can.Message(is_extended_id=False)
     loops_done = 0
@@ -173,7 +179,7 @@ def _send_all(bus, options, stop, n, ids, extended, fds, payloads, due_offsets, 
                 break
             if timed:
                 due = base + due_offsets[i]
-                _wait_until(due)
+                _wait_until(due, *wait)
             msg.arbitration_id = ids[i]
             msg.is_extended_id = extended[i]
             msg.is_fd = fds[i]
@@ -184,8 +190,8 @@ def _send_all(bus, options, stop, n, ids, extended, fds, payloads, due_offsets, 
             now = time.perf_counter()
             if timed:
                 lateness.append(now - due)
-            if first_send is None:
-                first_send = now
+            if first_send is None:  # timed: the schedule's start, so a late start counts
+                first_send = due if timed else now
             last_send = now
         else:
             loops_done += 1
