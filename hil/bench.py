@@ -603,17 +603,28 @@ def closing_note(res: dict) -> str:
             b = res["breakdown"]
             pl, fw = b["plant"], b["firmware"]
             top = sorted(((v, s) for s, v in pl.items() if s not in ("total",)), reverse=True)[:3]
-            notes.append(f"{t}: {c['value']:.2f}x; the plant node spends {pl['total']:.0f} us per tick: "
+            # critical path: plant sample+encode+send, firmware all but waiting, plant receive+decode
+            own = (pl["encode"] + pl["send"] + pl["receive"] + pl["decode"]
+                   + sum(fw[s] for s in ("receive", "decode", "isr", "encode", "send")))
+            notes.append(f"{t}: {c['value']:.2f}x; ({b['scenario']} profiled) the plant node spends "
+                         f"{pl['total']:.0f} us per tick: "
                          + ", ".join(f"{s} {v:.0f} us" for v, s in top)
                          + f"; the firmware node {fw['isr']:.1f} us in its ISRs, {fw['encode']:.0f} us "
                          f"encoding, {fw['send']:.0f} us sending, {fw['waiting']:.0f} us waiting. "
-                         "'waiting' is the other node's Python work plus the wake-ups: "
-                         "what closes the gap is fewer Python calls per frame (no can.Message "
-                         "per frame, recv without BusABC's filter layer) and not three processes "
-                         "busy on two cores.")
+                         f"The two nodes' own work adds up to {own:.0f} us on the critical path; "
+                         f"the remaining {max(0.0, pl['total'] - own):.0f} us are wake-ups and the "
+                         "third process (the host) competing for 2 cores. What closes the gap: the "
+                         "firmware side's per-tick Python (decode) in one njit call, no can.Message "
+                         "per frame (raw sends of the packed bytes), the host off the cores "
+                         "(it records from the nodes' files instead of the bus).")
         elif t.startswith("--realtime"):
-            notes.append(f"{t}: {100 * c['value']:.3f} % missed: ticks whose exchange took "
-                         "longer than 100 us (scheduling hiccups of a shared 2-core machine).")
+            per_tick = res["breakdown"]["plant"]["total"]
+            why = (f"the lock-step exchange itself takes {per_tick:.0f} us per tick, more than "
+                   "the 100 us period, so nearly every GateCommand is late: real time at 1.0x "
+                   "needs the lock-step run at >= ~1.5x first" if per_tick > 100.0 else
+                   "ticks whose exchange took longer than the period (scheduling hiccups "
+                   "of a shared 2-core machine)")
+            notes.append(f"{t}: {100 * c['value']:.3f} % missed: {why}.")
         elif t.startswith("hil run"):
             notes.append(f"{t}: {c['value']:.2f} s: interpreter start, imports and numba cache "
                          "loading in three processes, the nodes started one after the other.")

@@ -186,6 +186,8 @@ def _typed(what, key, value, typ, lo=None):
                             f"got {value!r}")
     if lo is not None and value < lo:
         raise ScenarioError(f"{what}: {key} must be >= {lo:g}, got {value!r}")
+    if typ in (int, float) and abs(value) > 1e12:
+        raise ScenarioError(f"{what}: {key} is out of range, got {value!r}")
     return float(value) if typ is float else value
 
 

@@ -150,8 +150,7 @@ def test_speed_trigger_fires_on_the_true_speed():
     r = run_with(["bus.drop frame=PlantSample speed_above=20.0"])
     rec = r.fault_record[0]
     w = r.signals["w_M"]
-    assert rec["started_tick"] == int(np.argmax(np.abs(w) > 20.0)) + 1 or abs(w[rec["started_tick"] - 1]) <= 20.0
-    assert abs(w[rec["started_tick"] - 1]) > 20.0 or abs(w[rec["started_tick"]]) > 20.0
+    assert rec["started_tick"] == int(np.argmax(np.abs(w) > 20.0)) > 0  # w_M[k] is the speed at t_k
     assert r.counters["prot_missed_samples"] == 1
 
 
@@ -179,7 +178,7 @@ def test_faulted_runs_repeat_bit_for_bit():
 def test_bad_faults_are_one_line_scenario_errors(text, message):
     with pytest.raises(ScenarioError, match=message) as err:
         load_scenario("srm-loria", SHORT + fault_override([text]))
-    assert "\n" in str(err.value) is False or "\n" not in str(err.value)
+    assert "\n" not in str(err.value)
 
 
 def test_open_phase_is_refused_for_the_two_level_inverter():
@@ -209,3 +208,21 @@ def test_sender_plan_is_stateless_per_tick_and_counts_match_sends():
 def test_parse_fault_option_types():
     spec = parse_fault_option("bus.delay frame=PlantSample ticks=3 at=0.25")
     assert spec == {"kind": "bus.delay", "frame": "PlantSample", "ticks": 3, "at": 0.25}
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+WORDS = st.sampled_from(["bus.drop", "bus.delay", "sensor.adc_gain", "power.vdc_sag", "frame=PlantSample",
+                         "frame=GateCommand", "ticks=3", "at=0.01", "count=2", "factor=0.5", "channel=ia",
+                         "speed_above=1", "duration=1e400", "tick=-1", "x=", "=3", "'", "probability=2"])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(WORDS | st.text(max_size=12), min_size=1, max_size=6))
+def test_random_fault_options_give_a_scenario_error_or_a_plan(words):
+    try:
+        sc = load_scenario("srm-loria", SHORT + fault_override([" ".join(words)]))
+    except ScenarioError as err:
+        assert "\n" not in str(err)
+        return
+    assert len(FaultPlan.of_scenario(sc).faults) == 1

@@ -4,7 +4,7 @@
 
 Part 1 runs `hil run SCENARIO --bus local` for `--duration` simulated seconds and samples
 the resident memory (VmRSS) of the host process and of both node processes twice a
-second, placing each sample at the simulated time the plant had recorded by then (its
+second while ticks run (not the host's collection after the last tick), placing each sample at the simulated time the plant had recorded by then (its
 streamed rows, hil/nodes/sink.py). It reports, per process, the mean RSS over the first
 and the last 10 simulated seconds and the growth between them (pass: < 10 %).
 Part 2 starts `--parallel` identical runs at once and checks that each ends with exit
@@ -76,7 +76,9 @@ def soak(scenario: str, duration: float, out: Path, tick: float) -> dict:
         roles = {proc.pid: "host", **children(proc.pid)}
         for pid, role in roles.items():
             kib = rss_kib(pid)
-            if kib is not None and role in samples and t_sim > 0:
+            # only while the run goes: after the last tick the host assembles signals.npz
+            # from the nodes' rows (a peak of its own, not growth)
+            if kib is not None and role in samples and 0 < t_sim < duration - 2 * tick:
                 samples[role].append((t_sim, kib))
         time.sleep(0.5)
     stdout, stderr = proc.communicate()

@@ -485,7 +485,34 @@ class LocalBus(BusABC):
         """Send `msg` to every other node; block up to `timeout` [s] (None: for ever)."""
         if self._sock is None:
             raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down")
-        datagram = self._pack(msg)
+        self._fan_out(self._pack(msg), timeout)
+
+    def send_frame(self, can_id: int, data, is_fd: bool = False, bitrate_switch: bool = False,
+                   timeout: Optional[float] = None) -> None:
+        """Send a standard-ID data frame from its bytes, without a can.Message.
+
+        The same datagram and semantics as send(); for node loops that send tens of
+        thousands of frames a second (a can.Message costs 1-3 us to build, about a tenth
+        of a lock-step tick's Python). `data`: bytes-like (a uint8 array is fine)."""
+        if self._sock is None:
+            raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down")
+        if not 0 <= can_id <= CAN_SFF_MASK:
+            raise ValueError(f"hil_local: standard ID 0x{can_id:X} out of range (11 bits)")
+        payload = bytes(data)
+        length = len(payload)
+        if length > (CANFD_MAX_DLEN if is_fd else CAN_MAX_DLEN):
+            kind = "CAN FD" if is_fd else "classic CAN"
+            raise ValueError(f"hil_local: {length} data bytes is too long for a {kind} frame (ID 0x{can_id:X})")
+        flags = 0
+        if is_fd:
+            if not self.fd:
+                raise ValueError(f"hil_local: CAN FD frame sent on a classic bus (channel {self.channel}, fd=False)")
+            flags = CANFD_FDF | (CANFD_BRS if bitrate_switch else 0)
+        self._fan_out(DATAGRAM.pack(MAGIC, VERSION, 0, self._token, time.time(), can_id, length,
+                                    flags, 0, 0, payload), timeout)
+
+    def _fan_out(self, datagram: bytes, timeout: Optional[float]) -> None:
+        """The datagram to every other node (see send)."""
         deadline = None if timeout is None else time.monotonic() + max(0.0, float(timeout))
         with self._tx_lock:
             if self.total_order:
@@ -496,7 +523,7 @@ class LocalBus(BusABC):
                         self._rescan()
                 peers = self._peers
                 if len(peers) > 1 and self._heard_suffix and not peers[0][0].endswith(self._heard_suffix):
-                    pass  # AB
+                    self._answer_first(peers)
                 for name, sock in peers:
                     try:
                         sock.send(datagram, socket.MSG_DONTWAIT)
