@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from hil.drive_metrics import load_step_figures
-from hil.nodes.inprocess import run
+from hil.nodes.batch import run_batch as run  # the compiled in-process loop (same results)
 from hil.scenario import load_scenario
 
 LOAD_STEP = 1.2  # [s]

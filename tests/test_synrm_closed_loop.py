@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-inprocess = pytest.importorskip("hil.nodes.inprocess", reason="the in-process runner is not written yet")
+from hil.nodes.batch import run_batch  # the compiled in-process loop (same results as the Python loop)
 from hil.scenario import load_scenario  # noqa: E402
 from hil.wire import dbc, frames  # noqa: E402
 
@@ -17,7 +17,7 @@ RPM = 2 * math.pi / 60
 
 
 def signals(name, overrides=()):
-    return inprocess.run(load_scenario(name, overrides)).signals
+    return run_batch(load_scenario(name, overrides)).signals
 
 
 def gate_states(result):
@@ -70,7 +70,7 @@ def test_position_move_ends_within_1_degree_of_minus_180(name, overrides):
 def test_slope_method_switches_less_than_bang_bang_at_500_rpm_light_load():
     counts = {}
     for method in ("slope", "bangbang"):
-        result = inprocess.run(load_scenario("synrm-switching-500-light", [f'firmware.current_method="{method}"']))
+        result = run_batch(load_scenario("synrm-switching-500-light", [f'firmware.current_method="{method}"']))
         sig = result.signals
         t = np.asarray(sig["t"])
         ticks, legs = gate_states(result)
@@ -86,7 +86,7 @@ def test_slope_method_switches_less_than_bang_bang_at_500_rpm_light_load():
 
 def test_transitions_recount_from_trace_log_with_the_dbc(tmp_path):
     """The switching study's counts can be redone by anyone from trace.log and hil.dbc."""
-    result = inprocess.run(load_scenario("synrm-switching-500-light", ["scenario.duration=0.05"]))
+    result = run_batch(load_scenario("synrm-switching-500-light", ["scenario.duration=0.05"]))
     result.frames.write_trace(tmp_path, result.scenario.tick)
     legs = []
     for line in (tmp_path / "trace.log").read_text().splitlines():

@@ -70,7 +70,7 @@ def handle(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     progress = progress_printer(not args.no_progress and sys.stderr.isatty(), scenario.tick)
     if args.in_process:
-        from hil.nodes.inprocess import run
+        from hil.nodes.batch import run_batch as run  # compiled; falls back to the Python loop
 
         t0 = time.perf_counter()
         result = run(scenario, progress=(lambda k, n: progress(k, n, time.perf_counter() - t0))
