@@ -10,6 +10,25 @@ import numpy as np  # noqa: E402
 CURRENTS = (("i_a", "i_b", "i_c"), ("i_d", "i_q"))
 
 
+def mark_faults(axes, faults, tick: float, t_end: float) -> None:
+    """Shade each injected fault's active span (a line for a one-tick fault), labelled."""
+    for n, f in enumerate(faults):
+        if f.get("started_tick") is None:
+            continue
+        t0 = f["started_tick"] * tick
+        t1 = t_end if f.get("ended_tick") is None else f["ended_tick"] * tick
+        for i, ax in enumerate(axes):
+            label = f"fault: {f['kind']}" if i == 0 else None
+            if t1 - t0 > 2 * tick:
+                ax.axvspan(t0, t1, color="red", alpha=0.08, label=label)
+            else:
+                ax.axvline(t0, color="red", lw=0.8, ls=":", label=label)
+        axes[0].annotate(f["kind"], (t0, 1.0), xycoords=("data", "axes fraction"), fontsize=7,
+                         color="red", rotation=90, va="top", ha="right")
+    if any(f.get("started_tick") is not None for f in faults):
+        axes[0].legend(loc="best", fontsize=8)
+
+
 def summary_plot(result, report: dict, path) -> None:
     s = result.signals
     sc = result.scenario
@@ -50,6 +69,8 @@ def summary_plot(result, report: dict, path) -> None:
     ax.set_xlabel("t [s]")
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
+
+    mark_faults(axes[:3], report.get("faults", []), sc.tick, t[-1] if len(t) else 0.0)
 
     ax = axes[3]
     for n, isr in enumerate(report["isr_timing"]["isrs"]):

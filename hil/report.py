@@ -4,7 +4,9 @@ report.json (schema in the README): `settings` (the scenario, every default fill
 `run` (transport, ticks, simulated and wall time, real-time factor, mode, outcome),
 `metrics` (tracking errors of the plant's true speed or angle against the reference),
 `isr_timing` (per ISR, see hil.timing), `bus` (frames per ID, bus load at the configured
-bitrates), `counters` (CRC errors, stale or missed GateCommands, unknown frames).
+bitrates), `faults` (every injected fault: its settings, the tick it started and ended),
+`counters` (CRC errors, stale or missed GateCommands, unknown frames, the firmware's
+protection counters).
 """
 from __future__ import annotations
 
@@ -82,6 +84,8 @@ def build_report(result, facts: dict | None = None) -> dict:
     bus_cfg = sc.section("bus")
     timing_cfg = sc.section("timing")
     simulated = len(result.signals.get("t", ())) * sc.tick
+    run_facts = dict((facts or {}).get("run", {}))
+    faults = run_facts.pop("faults", None) or []
     report = {
         "schema": SCHEMA_VERSION,
         "settings": sc.to_dict(),
@@ -95,8 +99,9 @@ def build_report(result, facts: dict | None = None) -> dict:
             "realtime_factor": simulated / result.wall_time if result.wall_time > 0 else None,
             "outcome": "failed" if result.error else "completed",
             "error": result.error,
-            **(facts or {}).get("run", {}),
+            **run_facts,
         },
+        "faults": faults,
         "metrics": tracking_metrics(result.signals, sc.section("reference")["mode"]),
         "isr_timing": {
             "isrs": isr_statistics(result.timing, result.isr_specs, timing_cfg["host_to_target"]),

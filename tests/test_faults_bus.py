@@ -39,5 +39,5 @@ def test_faulted_bus_run_equals_the_in_process_run(tmp_path, monkeypatch):
                 "stale_gates", "prot_fault"):
         assert bus["counters"][key] == mem["counters"][key], key
     assert bus["counters"]["prot_missed_samples"] == 2  # the drop at 300, the reorder at 601
-    assert bus["run"]["faults"] == mem["run"]["faults"] and len(bus["run"]["faults"]) == len(FAULTS)
-    assert all(f["started_tick"] is not None for f in bus["run"]["faults"])
+    assert bus["faults"] == mem["faults"] and len(bus["faults"]) == len(FAULTS)
+    assert all(f["started_tick"] is not None for f in bus["faults"])

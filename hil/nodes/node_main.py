@@ -64,7 +64,7 @@ def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = F
     finally:
         sink.close()
         bus.shutdown()
-        facts = {"bad_gate_crc": side.bad_gate_crc, "stale_gates": side.stale_gates,
+        facts = {"gate_crc_errors": side.bad_gate_crc, "stale_gates": side.stale_gates,
                  "duplicate_gates": side.duplicate_gates, "faults": side.plan.record()}
         _write_stats(parts, "plant", facts, locals().get("stats"))
     return facts
