@@ -141,11 +141,11 @@ def test_bad_arguments_are_one_line_errors(isr_timing, memory):
         isr_timing.measure(len, vectors(), *memory)
 
 
-README_EXAMPLE = (Path(__file__).resolve().parents[1] / "docs" / "timing.md")
+README_EXAMPLE = (Path(__file__).resolve().parents[1] / "README.md")
 
 
 def example_test_file() -> str:
-    """The complete example test of docs/timing.md (the README section), as a user copies it."""
+    """The complete example test of the README's ISR timing section, as a user copies it."""
     text = README_EXAMPLE.read_text()
     start = text.index("```python\n# test_my_isr.py") + len("```python\n")
     return text[start:text.index("```", start)]
