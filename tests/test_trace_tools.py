@@ -153,3 +153,19 @@ def test_usage_errors_are_one_line(good, tmp_path, capsys):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+
+
+def test_info_lists_the_injected_faults_on_the_trace_timeline(tmp_path):
+    from hil.commands.trace import fault_timeline
+    from hil.faults import fault_override
+    from hil.report import write_outputs
+
+    scenario = load_scenario("srm-loria", ["scenario.duration=0.05"] + fault_override(
+        ["bus.drop frame=PlantSample tick=123 count=1", "sensor.adc_stuck channel=ia at=0.9"]))
+    result = run(scenario)
+    result.frames.write_trace(tmp_path, scenario.tick)
+    write_outputs(result, tmp_path, {"run": {"faults": result.fault_record}}, plot=False)
+    lines = fault_timeline(tmp_path / "trace.log")
+    assert lines[0] == "  injected faults (from report.json):"
+    assert lines[1].startswith("    tick 123 (1.012300 s) to tick 124: bus.drop frame=PlantSample")
+    assert lines[2].startswith("    sensor.adc_stuck") and lines[2].endswith("never triggered")

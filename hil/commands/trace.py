@@ -57,7 +57,35 @@ def handle_info(args) -> int:
     info = inspect_trace(_load(args.trace))
     for line in format_info(info, args.trace, max_listed=max(0, args.max)):
         print(line)
+    for line in fault_timeline(args.trace):
+        print(line)
     return 0 if info.clean else 1
+
+
+def fault_timeline(trace_path) -> list[str]:
+    """The injected faults of the run that wrote the trace, by tick and trace time, from
+    the report.json beside it (a candump or BLF file has no place for markers)."""
+    import json
+    from pathlib import Path
+
+    from hil.wire.trace import T0
+
+    report = Path(trace_path).with_name("report.json")
+    try:
+        doc = json.loads(report.read_text())
+        faults, tick = doc.get("faults") or [], float(doc["run"]["tick"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    lines = [f"  injected faults (from {report.name}):"] if faults else []
+    for f in faults:
+        start, end = f.get("started_tick"), f.get("ended_tick")
+        what = " ".join(f"{k}={v}" for k, v in f.items() if k not in ("kind", "started_tick", "ended_tick"))
+        if start is None:
+            lines.append(f"    {f['kind']} {what}: never triggered")
+            continue
+        until = "the end" if end is None else f"tick {end}"
+        lines.append(f"    tick {start} ({T0 + start * tick:.6f} s) to {until}: {f['kind']} {what}")
+    return lines
 
 
 def handle_decode(args) -> int:
