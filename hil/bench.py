@@ -6,6 +6,8 @@ local bus, over SocketCAN where the kernel has it; warm and cold numba caches), 
 profiled copy of the two bus node loops, and gathers in one dict (`run_bench`):
 
     isr            per-ISR cost per call [ns], per firmware (from the firmware's own timing)
+    clock          the clock those timings read (firmware.clock: tsc or clock_gettime) and
+                   what one read costs [ns] (each ISR call's figure includes one)
     plant          plant cost per tick [ns] per motor and converter model (closed loop)
     batch          in-process real-time factor of each shipped scenario (median of repeats)
     targets_batch  srm-loria and synrm-speed-step, average and switching converter
@@ -109,6 +111,15 @@ def bench_targets_and_plant(repeats: int, duration: float) -> tuple[dict, dict, 
                                           "max_ns": s["max_ns"], "calls": s["calls"]}
                               for s in isr_statistics(result.timing, result.isr_specs)}
     return targets, plant, isr
+
+
+def bench_clock() -> dict:
+    """firmware.clock's source and the cost of one read [ns] (two back-to-back reads)."""
+    from firmware.clock import clock_source
+    from hil.timing import clock_overhead_ns
+
+    overhead = clock_overhead_ns(200_000)
+    return {"source": clock_source(), "read_ns": overhead["mean_ns"], "read_min_ns": overhead["min_ns"]}
 
 
 def bench_recording(repeats: int, duration: float) -> dict:
@@ -477,6 +488,7 @@ def run_bench(*, quick: bool = False, cold: bool = True, say=lambda line: None) 
     res: dict = {"quick": quick, "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]}}
     say("batch: target scenarios, ISR and plant costs")
     res["targets_batch"], res["plant"], res["isr"] = bench_targets_and_plant(repeats, dur)
+    res["clock"] = bench_clock()
     say("batch: every shipped scenario")
     res["batch"] = bench_batch([n for n, _ in list_scenarios()], 1 if quick else 3,
                                0.05 if quick else None)
@@ -532,6 +544,10 @@ def format_table(res: dict) -> str:
     for fw, isrs in res["isr"].items():
         for isr, s in isrs.items():
             add(f"  {fw:16} {isr:18} {s['mean_ns']:8.0f} {s['p99_9_ns']:8.0f} {s['max_ns']:8.0f}")
+    if "clock" in res:
+        c = res["clock"]
+        add(f"  (timed with firmware.clock {c['source']}: {c['read_ns']:.1f} ns per read, "
+            f"min {c['read_min_ns']:.0f}; each figure includes one read)")
     add("plant cost per tick, closed loop (integration / sensors, ns)")
     for key, p in res["plant"].items():
         add(f"  {key:18} {p['ns_per_tick']:8.0f} {p['sample_ns_per_tick']:8.0f}   ({p['scenario']})")

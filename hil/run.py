@@ -2,8 +2,10 @@
 
 The run process is the host: it resolves the bus, starts the firmware node and the plant
 node (OS processes; threads on python-can's in-process `virtual` bus), sends the
-reference as DriveCommand at 1 kHz, records every frame, watches the nodes, and writes
-report.json, trace.log, trace.blf, signals.npz and summary.png. A node that dies ends the
+reference as DriveCommand at 1 kHz, watches the nodes, and writes report.json, trace.log,
+trace.blf, signals.npz and summary.png. The trace is merged at the end from the frames
+each node logged as it sent them and the host's own (hil.nodes.recorder.merge_trace),
+so the host need not handle the 10 kHz frames one by one while the nodes run. A node that dies ends the
 run within a second or two with a NodeError naming it; what was recorded is kept.
 """
 from __future__ import annotations
@@ -27,7 +29,7 @@ from hil.faults import FaultPlan
 from hil.nodes.firmware_side import SLOW_DIVISOR
 from hil.nodes.host import HostSide
 from hil.nodes.inprocess import assemble_signals, board_config
-from hil.nodes.recorder import host_loop
+from hil.nodes.recorder import host_filters, host_loop, merge_trace, pace_for
 from hil.nodes.result import RunResult
 from hil.nodes.sink import read_rows
 from hil.wire.trace import TraceWriter
@@ -76,6 +78,16 @@ class _Node:
         except Exception:
             return ""
         return err[-1] if err else ""
+
+    def recorded(self, parts: Path) -> bool:
+        """True once the node has written its last recording (ROLE.stats.json)."""
+        return (parts / f"{self.name}.stats.json").exists()
+
+    def finished(self) -> bool:
+        """True once the node's process (or thread) has ended."""
+        if self.proc is not None:
+            return self.proc.poll() is not None
+        return self.thread is not None and not self.thread.is_alive()
 
     def stop(self, grace: float = 2.0) -> None:
         if self.proc is not None and self.proc.poll() is None:
@@ -142,11 +154,16 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
     bus = None
     error = None
     stats = None
+    own = _OwnFrames()  # the host's DriveCommands, for the trace
+    counts = wall = None  # frames per name in the trace; [s] the run's wall time
     wall0 = time.perf_counter()
     try:
         # the host is off the lock-step's critical path: it sleeps instead of spinning,
-        # leaving both cores to the plant and firmware nodes
-        bus, _ = open_bus(spec, local_options={"busy_poll": 0.0})
+        # leaving both cores to the plant and firmware nodes, and hears only the frames it
+        # paces its DriveCommands on (the local bus filters at the senders)
+        plan = FaultPlan.of_scenario(scenario)
+        pace = pace_for(plan)
+        bus, _ = open_bus(spec, local_options={"busy_poll": 0.0, "can_filters": host_filters(pace)})
         if concrete.transport == "virtual":
             _start_threads(scenario, bus_spec=spec, parts=parts, ticks=ticks, options=options,
                            fw_node=fw_node, plant_node=plant_node)
@@ -168,9 +185,13 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
                 options.progress(done, ticks, wall)
 
         wall0 = time.perf_counter()
-        with TraceWriter(out, ts=scenario.tick) as trace:
-            stats = host_loop(bus, host, ticks, trace, watch=watch, progress=progress,
-                              timeout=options.timeout, plan=FaultPlan.of_scenario(scenario))
+        # done once every node has left its complete recordings (ROLE.stats.json comes
+        # last): the wall time counts the run and its trace, not the interpreters' exit
+        stats = host_loop(bus, host, ticks, own, watch=watch, progress=progress,
+                          timeout=options.timeout, plan=plan, record="own", pace=pace,
+                          finished=lambda: all(node.finished() or node.recorded(parts) for node in nodes))
+        counts = _write_trace(out, parts, own, scenario.tick)
+        wall = time.perf_counter() - wall0
         for node in nodes:
             _join(node, 5.0)
         watch()
@@ -179,14 +200,37 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
     except NodeError as exc:
         error = str(exc)
     finally:
-        wall = time.perf_counter() - wall0
-        for node in nodes:
-            node.stop()
-        if bus is not None:
-            bus.shutdown()
-        release_bus_spec(concrete)
+        try:
+            for node in nodes:
+                node.stop()
+            if bus is not None:
+                bus.shutdown()
+            release_bus_spec(concrete)
+        finally:  # the trace of whatever ran, even after a failure or a Ctrl-C
+            if counts is None:
+                counts = _write_trace(out, parts, own, scenario.tick)
+            if wall is None:
+                wall = time.perf_counter() - wall0
+            if stats is not None:
+                stats.frames = counts
     result, facts = collect(scenario, parts, host, error, wall, spec, stats, options.realtime)
     return result, facts
+
+
+class _OwnFrames:
+    """The host's own frames (DriveCommands), as host_loop records them."""
+
+    def __init__(self):
+        self.frames: list = []
+
+    def record(self, tick, can_id, data) -> None:
+        self.frames.append((tick, can_id, bytes(data)))
+
+
+def _write_trace(out: Path, parts: Path, own: _OwnFrames, ts: float) -> dict:
+    """trace.log / trace.blf from the nodes' frame logs and the host's; frames per name."""
+    with TraceWriter(out, ts=ts) as trace:
+        return merge_trace(parts, own.frames, trace)
 
 
 def _join(node: _Node, timeout: float) -> None:

@@ -11,7 +11,10 @@ of the sub-step continues from there with the phase held at zero.
 numba cannot cache a function that takes another jitted function as an argument, so the
 derivative stays in each motor module; this module holds the pieces that do not need it:
 the RK4 arithmetic on fixed-size tuples (the hot path allocates nothing: the state lives
-in registers as an 8-tuple), the sub-step count and the Illinois root-find update.
+in registers as an 8-tuple), the sub-step count, the Illinois root-find update, and
+`rotate`, which carries the cosine and sine of an angle through the RK4 stages and
+sub-steps by small rotations, so that a motor kernel evaluates math.cos/math.sin once per
+tick rather than in every derivative (the trigonometric calls were most of its cost).
 """
 import math
 
@@ -19,6 +22,7 @@ from numba import njit
 
 ROOT_TOL = 1e-10       # [relative to the sub-step] event-time tolerance of the root find
 ROOT_MAX_ITER = 60
+ROTATE_SERIES_MAX = 0.1  # [rad] up to this |delta| `rotate` uses its series (error < 3e-17)
 
 
 @njit(cache=True)
@@ -80,3 +84,22 @@ def secant_point(h_lo, g_lo, h_hi, g_hi):
     if not (h_lo < h < h_hi):
         return 0.5 * (h_lo + h_hi)
     return h
+
+
+@njit(cache=True)
+def rotate(c, s, delta):
+    """(cos(a + delta), sin(a + delta)) from (c, s) = (cos a, sin a).
+
+    For |delta| < ROTATE_SERIES_MAX, cos delta and sin delta come from their Taylor series
+    to the delta^8 and delta^9 terms (truncation below 3e-17, i.e. exact in float64), which
+    costs a few multiplications instead of two libm calls; larger angles call libm.
+    """
+    if abs(delta) < ROTATE_SERIES_MAX:
+        d2 = delta * delta
+        cd = 1.0 - 0.5 * d2 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0))))
+        sd = delta * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0)
+                                                                        * (1.0 - d2 * (1.0 / 72.0)))))
+    else:
+        cd = math.cos(delta)
+        sd = math.sin(delta)
+    return c * cd - s * sd, s * cd + c * sd

@@ -146,6 +146,33 @@ def load_torque(p, steps_part, w):
     return p[L.P_LOAD_CONST] + steps_part + p[L.P_LOAD_VISC] * w + p[L.P_LOAD_QUAD] * w * abs(w)
 
 
+# the mechanics constants as a tuple, for the derivative functions of the motor kernels:
+# a tuple of floats is passed by value, where an array argument costs a reference-count
+# increment and decrement (atomic) on every call that is not inlined
+MC_INV_J, MC_B, MC_ROTOR, MC_LOAD_CONST, MC_LOAD_VISC, MC_LOAD_QUAD = range(6)
+
+
+@njit(cache=True)
+def constants(p):
+    """(1/J, b, rotor mode, load constant, viscous, quadratic) of the packed array p
+    (1/J: a multiplication in every derivative instead of a division)."""
+    return (1.0 / p[L.P_J], p[L.P_B], p[L.P_ROTOR], p[L.P_LOAD_CONST], p[L.P_LOAD_VISC],
+            p[L.P_LOAD_QUAD])
+
+
+@njit(cache=True)
+def rates(mc, w, torque_e, steps_part):
+    """(dw_M/dt [rad/s^2], dtheta_M/dt [rad/s], T_L [N m]) from the `constants` tuple mc:
+    `load_torque` and `rotor_rates` in one, on scalars."""
+    tl = mc[MC_LOAD_CONST] + steps_part + mc[MC_LOAD_VISC] * w + mc[MC_LOAD_QUAD] * w * abs(w)
+    mode = mc[MC_ROTOR]
+    if mode == L.ROTOR_FREE:
+        return (torque_e - tl - mc[MC_B] * w) * mc[MC_INV_J], w, tl
+    if mode == L.ROTOR_LOCKED:
+        return 0.0, 0.0, tl
+    return 0.0, w, tl  # driven: w is held at driven_speed
+
+
 @njit(cache=True)
 def rotor_rates(p, w, torque_e, torque_l):
     """(dw_M/dt [rad/s^2], dtheta_M/dt [rad/s]) under the rotor constraint of p."""

@@ -42,7 +42,15 @@ S_NOISE = 5        # [codes rms]
 S_LINES = 6
 S_DIRECTION = 7
 S_INDEX = 8
-SENSOR_SIZE = 9
+# derived once by `pack`, with the very operations `sample` used to do per call, so the
+# codes are unchanged: 2^bits (a pow() per call before), the current scale and zero code,
+# counts per revolution and its log2 (a power of two: the revolution is a shift)
+S_FULL = 9          # 2^bits
+S_AMPS_TO_CODES = 10  # [codes/A] gain 2^bits / (2 range_i)
+S_ZERO = 11         # [codes] 2^(bits-1) + offset
+S_CPR = 12          # [counts/rev] 4 lines
+S_CPR_SHIFT = 13    # log2(4 lines)
+SENSOR_SIZE = 14
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -96,6 +104,13 @@ class SensorParams:
         sp[S_LINES] = self.encoder_lines
         sp[S_DIRECTION] = self.encoder_direction
         sp[S_INDEX] = 1.0 if self.encoder_index else 0.0
+        full = 2.0 ** self.adc_bits
+        sp[S_FULL] = full
+        sp[S_AMPS_TO_CODES] = self.adc_gain * full / (2.0 * self.adc_current_range)
+        sp[S_ZERO] = 0.5 * full + self.adc_offset
+        cpr = 4 * self.encoder_lines
+        sp[S_CPR] = cpr
+        sp[S_CPR_SHIFT] = cpr.bit_length() - 1
         return sp
 
 
@@ -145,7 +160,7 @@ def _code(value, top):
 @njit(cache=True)
 def sample(m, sp, rng, codes):
     """Codes [adc_ia, adc_ib, adc_ic, adc_vdc, encoder_count, status] from m (int32[6])."""
-    full = 2.0 ** sp[S_BITS]
+    full = sp[S_FULL]
     top = full - 1.0
     gain = sp[S_GAIN]
     offset = sp[S_OFFSET]
@@ -157,16 +172,17 @@ def sample(m, sp, rng, codes):
     if noise > 0.0:
         n0, n1 = gaussian_pair(rng)
         n2, n3 = gaussian_pair(rng)
-    amps_to_codes = gain * full / (2.0 * sp[S_I_RANGE])   # [codes/A]
-    zero = 0.5 * full + offset
+    amps_to_codes = sp[S_AMPS_TO_CODES]   # [codes/A]
+    zero = sp[S_ZERO]
     codes[0] = _code(m[0] * amps_to_codes + zero + noise * n0, top)
     codes[1] = _code(m[1] * amps_to_codes + zero + noise * n1, top)
     codes[2] = _code(m[2] * amps_to_codes + zero + noise * n2, top)
     codes[3] = _code(m[3] * gain * full / sp[S_V_RANGE] + offset + noise * n3, top)
-    cpr = 4 * int(sp[S_LINES])
+    cpr = int(sp[S_CPR])
     absolute = int(math.floor(sp[S_DIRECTION] * m[4] * cpr / (2.0 * math.pi)))
     codes[4] = absolute & 0xFFFF
-    revolution = absolute // cpr   # floor division: index marks at multiples of cpr
+    # floor(absolute / cpr) as a shift (cpr a power of two): index marks at multiples of cpr
+    revolution = absolute >> int(sp[S_CPR_SHIFT])
     status = 0
     if rng[2] != 0 and sp[S_INDEX] != 0.0:
         if revolution != np.int64(rng[1]):

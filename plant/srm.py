@@ -26,7 +26,10 @@ A held phase carries no current, so its terminal voltage, and its share of the m
 voltage output, is 0.
 
 State x = [i_a, i_b, i_c, w_M, theta_M] (currents for both flux models; the saturating
-model converts to flux linkage at the start of a tick and back at its end).
+model converts to flux linkage at the start of a tick and back at its end). The angle
+n_r theta enters only through its cosine and sine: they are computed once per tick and
+carried through every RK4 stage and sub-step by `plant.integrate.rotate` (small exact
+rotations), so a derivative costs no libm call.
 Kernels (docs/architecture.md "Plant kernels"): `step`, `step_voltages`, `measure`.
 """
 from __future__ import annotations
@@ -40,8 +43,10 @@ from numba import njit
 from plant import layout as L
 from plant.converters import bridge_schedule, levels_at, mean_levels, next_edge
 from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, illinois_update, n_substeps,
-                             rk4_combine8, secant_point)
-from plant.mechanics import load_torque, next_step_time, rotor_rates, step_torque
+                             rk4_combine8, rotate, secant_point)
+from plant.mechanics import constants as mechanics_constants
+from plant.mechanics import next_step_time, step_torque
+from plant.mechanics import rates as mechanics_rates
 from plant.validate import choice, integer, number, reject_unknown
 
 STATE_NAMES = ("i_a", "i_b", "i_c", "w_M", "theta_M")
@@ -56,7 +61,14 @@ P_NR = L.MOTOR + 3      # rotor poles
 P_PSIS = L.MOTOR + 4    # [Wb]
 P_FLUX = L.MOTOR + 5    # 0 linear, 1 saturating
 
-DEFAULT_H_MAX = 50e-6   # [s] longest RK4 sub-step (electrical time constants >= 2 ms)
+# the motor constants as a tuple (`_constants`), what the derivative functions take
+Q_R, Q_L0, Q_L1, Q_NR, Q_PSIS, Q_FLUX, Q_HMAX = range(7)
+
+# [s] longest RK4 sub-step per converter model (electrical time constants >= 0.5 ms at
+# speed). The average model takes the tick in one step (its period-mean voltage is the
+# larger approximation); the switching model keeps 50 us, which the diode-event case
+# needs to stay within 1e-6 rad/s of solve_ivp (one 100 us step gives 5.7e-6).
+DEFAULT_H_MAX = {"average": 50e-6, "switching": 50e-6}
 
 _COS120 = -0.5
 _SIN120 = math.sqrt(3.0) / 2.0
@@ -108,11 +120,23 @@ class SrmParams:
 @njit(cache=True)
 def inductances(p, theta):
     """((L_1, L_2, L_3) [H], (K_1, K_2, K_3) [H/rad]) at mechanical angle theta."""
-    l0 = p[P_L0]
-    l1 = p[P_L1]
     nr = p[P_NR]
-    c = math.cos(nr * theta)
-    s = math.sin(nr * theta)
+    return _inductances_cs(_constants(p), math.cos(nr * theta), math.sin(nr * theta))
+
+
+@njit(cache=True)
+def _constants(p):
+    """(r, l0, l1, n_r, psi_s, flux model, h_max) of p: scalars by value for the hot path
+    (an array argument costs an atomic reference-count update per call)."""
+    return (p[P_R], p[P_L0], p[P_L1], p[P_NR], p[P_PSIS], p[P_FLUX], p[L.P_HMAX])
+
+
+@njit(cache=True)
+def _inductances_cs(q, c, s):
+    """`inductances` from the `_constants` q and c, s = cos, sin of the angle n_r theta."""
+    l0 = q[Q_L0]
+    l1 = q[Q_L1]
+    nr = q[Q_NR]
     # cos(a - 2pi/3), cos(a - 4pi/3) and the sines, by rotating (c, s)
     c2 = c * _COS120 + s * _SIN120
     s2 = s * _COS120 - c * _SIN120
@@ -149,16 +173,17 @@ def _sat_torque(psi, i, ind, kk, psi_s):
 
 
 @njit(cache=True)
-def _rates(z, p, u0, u1, u2, c0, c1, c2, steps_part):
+def _rates(z, cos_a, sin_a, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
     """Time derivative of z = (q_a, q_b, q_c, w, theta, int T_e, int T_L, 0).
 
     q is the current (linear model) or the flux linkage (saturating model); c0..c2 are 1.0
-    for a conducting phase and 0.0 for a phase held at zero current.
+    for a conducting phase and 0.0 for a phase held at zero current; cos_a, sin_a are the
+    cosine and sine of n_r z[4]; q the motor's `_constants`, mc the mechanics' constants.
     """
     w = z[3]
-    ind, kk = inductances(p, z[4])
-    r = p[P_R]
-    if p[P_FLUX] == 0.0:
+    ind, kk = _inductances_cs(q, cos_a, sin_a)
+    r = q[Q_R]
+    if q[Q_FLUX] == 0.0:
         i0 = z[0]
         i1 = z[1]
         i2 = z[2]
@@ -167,7 +192,7 @@ def _rates(z, p, u0, u1, u2, c0, c1, c2, steps_part):
         d2 = c2 * (u2 - (r + kk[2] * w) * i2) / ind[2]
         te = c0 * 0.5 * kk[0] * i0 * i0 + c1 * 0.5 * kk[1] * i1 * i1 + c2 * 0.5 * kk[2] * i2 * i2
     else:
-        psi_s = p[P_PSIS]
+        psi_s = q[Q_PSIS]
         i0 = _sat_current(z[0], ind[0], psi_s)
         i1 = _sat_current(z[1], ind[1], psi_s)
         i2 = _sat_current(z[2], ind[2], psi_s)
@@ -177,18 +202,26 @@ def _rates(z, p, u0, u1, u2, c0, c1, c2, steps_part):
         te = (c0 * _sat_torque(z[0], i0, ind[0], kk[0], psi_s)
               + c1 * _sat_torque(z[1], i1, ind[1], kk[1], psi_s)
               + c2 * _sat_torque(z[2], i2, ind[2], kk[2], psi_s))
-    tl = load_torque(p, steps_part, w)
-    dw, dth = rotor_rates(p, w, te, tl)
+    dw, dth, tl = mechanics_rates(mc, w, te, steps_part)
     return (d0, d1, d2, dw, dth, te, tl, 0.0)
 
 
 @njit(cache=True)
-def _rk4(z, h, p, u0, u1, u2, c0, c1, c2, steps_part):
-    k1 = _rates(z, p, u0, u1, u2, c0, c1, c2, steps_part)
-    k2 = _rates(axpy8(z, 0.5 * h, k1), p, u0, u1, u2, c0, c1, c2, steps_part)
-    k3 = _rates(axpy8(z, 0.5 * h, k2), p, u0, u1, u2, c0, c1, c2, steps_part)
-    k4 = _rates(axpy8(z, h, k3), p, u0, u1, u2, c0, c1, c2, steps_part)
-    return rk4_combine8(z, h, k1, k2, k3, k4)
+def _rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
+    """One RK4 step of length h from z; cs = (cos, sin) of n_r z[4].
+
+    Returns (z at t + h, (cos, sin) of n_r times its angle)."""
+    nr = q[Q_NR]
+    c, s = cs
+    k1 = _rates(z, c, s, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+    c2_, s2_ = rotate(c, s, nr * (0.5 * h) * k1[4])
+    k2 = _rates(axpy8(z, 0.5 * h, k1), c2_, s2_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+    c3_, s3_ = rotate(c, s, nr * (0.5 * h) * k2[4])
+    k3 = _rates(axpy8(z, 0.5 * h, k2), c3_, s3_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+    c4_, s4_ = rotate(c, s, nr * h * k3[4])
+    k4 = _rates(axpy8(z, h, k3), c4_, s4_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+    z1 = rk4_combine8(z, h, k1, k2, k3, k4)
+    return z1, rotate(c, s, nr * (z1[4] - z[4]))
 
 
 @njit(cache=True)
@@ -199,7 +232,7 @@ def _with_zero(z, j):
 
 
 @njit(cache=True)
-def _crossing_time(z, h, j, p, u0, u1, u2, c0, c1, c2, steps_part, g_hi):
+def _crossing_time(z, cs, h, j, q, mc, u0, u1, u2, c0, c1, c2, steps_part, g_hi):
     """[s] the time in (0, h) where phase j's RK4 current reaches zero (Illinois method)."""
     h_lo = 0.0
     g_lo = z[j]
@@ -209,7 +242,7 @@ def _crossing_time(z, h, j, p, u0, u1, u2, c0, c1, c2, steps_part, g_hi):
         if h_hi - h_lo <= ROOT_TOL * h:
             break
         h_new = secant_point(h_lo, g_lo, h_hi, g_hi)
-        g_new = _rk4(z, h_new, p, u0, u1, u2, c0, c1, c2, steps_part)[j]
+        g_new = _rk4(z, cs, h_new, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0][j]
         if abs(g_new) <= _EVENT_ZERO:
             return h_new
         h_lo, g_lo, h_hi, g_hi, side = illinois_update(h_lo, g_lo, h_hi, g_hi, h_new, g_new, side)
@@ -217,26 +250,28 @@ def _crossing_time(z, h, j, p, u0, u1, u2, c0, c1, c2, steps_part, g_hi):
 
 
 @njit(cache=True)
-def _segment(z, p, u, length, steps_part, acc0, acc1, acc2):
-    """Advance z over one segment of constant levels u; acc_j += u_j * conducting time."""
+def _segment(z, cs, q, mc, u, length, steps_part, acc0, acc1, acc2):
+    """Advance z over one segment of constant levels u; acc_j += u_j * conducting time.
+
+    cs = (cos, sin) of n_r z[4]; returns (z, cs, acc0, acc1, acc2) at the segment's end."""
     u0, u1, u2 = u
     # a phase at zero current with a non-positive voltage stays at zero (diodes block)
     c0 = 0.0 if (z[0] <= 0.0 and u0 <= 0.0) else 1.0
     c1 = 0.0 if (z[1] <= 0.0 and u1 <= 0.0) else 1.0
     c2 = 0.0 if (z[2] <= 0.0 and u2 <= 0.0) else 1.0
-    n = n_substeps(length, p[L.P_HMAX])
+    n = n_substeps(length, q[Q_HMAX])
     h = length / n
     for _ in range(n):
         remaining = h
         while remaining > 0.0:
-            z1 = _rk4(z, remaining, p, u0, u1, u2, c0, c1, c2, steps_part)
+            z1, cs1 = _rk4(z, cs, remaining, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
             # the first phase to cross zero within this (rest of a) sub-step, if any
             h_event = remaining
             j_event = -1
             for j in range(3):
                 conducting = c0 if j == 0 else (c1 if j == 1 else c2)
                 if conducting == 1.0 and z1[j] < 0.0:
-                    hj = _crossing_time(z, remaining, j, p, u0, u1, u2, c0, c1, c2,
+                    hj = _crossing_time(z, cs, remaining, j, q, mc, u0, u1, u2, c0, c1, c2,
                                         steps_part, z1[j])
                     if hj < h_event or j_event < 0:
                         h_event = hj
@@ -246,8 +281,10 @@ def _segment(z, p, u, length, steps_part, acc0, acc1, acc2):
                 acc1 += c1 * u1 * remaining
                 acc2 += c2 * u2 * remaining
                 z = z1
+                cs = cs1
                 break
-            z = _with_zero(_rk4(z, h_event, p, u0, u1, u2, c0, c1, c2, steps_part), j_event)
+            z, cs = _rk4(z, cs, h_event, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+            z = _with_zero(z, j_event)
             acc0 += c0 * u0 * h_event
             acc1 += c1 * u1 * h_event
             acc2 += c2 * u2 * h_event
@@ -258,10 +295,10 @@ def _segment(z, p, u, length, steps_part, acc0, acc1, acc2):
             else:
                 c2 = 0.0 if u2 <= 0.0 else 1.0
             remaining -= h_event
-    return z, acc0, acc1, acc2
+    return z, cs, acc0, acc1, acc2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _advance(x, p, a, b, v_in, v_out, t, ts, y):
     """Integrate [t, t+ts] under the per-phase schedule (a, b, v_in, v_out), see converters."""
     mode = p[L.P_ROTOR]
@@ -271,8 +308,12 @@ def _advance(x, p, a, b, v_in, v_out, t, ts, y):
         x[3] = p[L.P_DRIVEN_SPEED]
     saturating = p[P_FLUX] != 0.0
     psi_s = p[P_PSIS]
+    q = _constants(p)
+    mc = mechanics_constants(p)
+    nr = q[Q_NR]
+    cs = (math.cos(nr * x[4]), math.sin(nr * x[4]))   # the tick's only libm trig calls
     if saturating:
-        ind, _ = inductances(p, x[4])
+        ind, _ = _inductances_cs(q, cs[0], cs[1])
         z = (_sat_flux(x[0], ind[0], psi_s), _sat_flux(x[1], ind[1], psi_s),
              _sat_flux(x[2], ind[2], psi_s), x[3], x[4], 0.0, 0.0, 0.0)
     else:
@@ -290,10 +331,11 @@ def _advance(x, p, a, b, v_in, v_out, t, ts, y):
             nxt = next_edge(tau, a, b, ts)
         mid = 0.5 * (tau + nxt)
         u = levels_at(mid, a, b, v_in, v_out)
-        z, acc0, acc1, acc2 = _segment(z, p, u, nxt - tau, step_torque(p, t + mid), acc0, acc1, acc2)
+        z, cs, acc0, acc1, acc2 = _segment(z, cs, q, mc, u, nxt - tau, step_torque(p, t + mid),
+                                           acc0, acc1, acc2)
         tau = nxt
     if saturating:
-        ind, _ = inductances(p, z[4])
+        ind, _ = _inductances_cs(q, cs[0], cs[1])
         x[0] = _sat_current(z[0], ind[0], psi_s) if z[0] > 0.0 else 0.0
         x[1] = _sat_current(z[1], ind[1], psi_s) if z[1] > 0.0 else 0.0
         x[2] = _sat_current(z[2], ind[2], psi_s) if z[2] > 0.0 else 0.0

@@ -30,6 +30,9 @@ not checked against the rails (its diode could conduct again at high speed): a k
 simplification of the switch-off transient.
 
 State x = [i_d, i_q, w_M, theta_M]. Kernels: `step`, `step_voltages`, `measure`.
+The electrical angle enters through its cosine and sine only: computed once per tick (and
+per diode configuration) and carried through the RK4 stages and sub-steps by
+`plant.integrate.rotate`; the phase angles theta_e -+ 2 pi/3 are fixed rotations of it.
 """
 from __future__ import annotations
 
@@ -42,8 +45,10 @@ from numba import njit
 from plant import layout as L
 from plant.converters import inverter_schedule, levels_at, mean_levels, next_edge
 from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, illinois_update, n_substeps,
-                             rk4_combine8, secant_point)
-from plant.mechanics import load_torque, next_step_time, rotor_rates, step_torque
+                             rk4_combine8, rotate, secant_point)
+from plant.mechanics import constants as mechanics_constants
+from plant.mechanics import next_step_time, step_torque
+from plant.mechanics import rates as mechanics_rates
 from plant.validate import integer, number, reject_unknown
 
 STATE_NAMES = ("i_d", "i_q", "w_M", "theta_M")
@@ -55,10 +60,20 @@ P_LD = L.MOTOR + 1   # [H]
 P_LQ = L.MOTOR + 2   # [H]
 P_P0 = L.MOTOR + 3   # poles
 
-DEFAULT_H_MAX = 50e-6  # [s] longest RK4 sub-step (L_q/r_s = 34 ms)
+# [s] longest RK4 sub-step per converter model (L_q/r_s = 34 ms): one step per tick at the
+# scenarios' speeds, and at most ANGLE_STEP_MAX of electrical angle per step (the dq
+# equations turn with w_e: at 150 rad/s a 100 us step puts the speed 1.25e-6 rad/s off
+# solve_ivp in a hard transient, two 50 us steps 8e-8)
+DEFAULT_H_MAX = {"average": 100e-6, "switching": 100e-6}
+ANGLE_STEP_MAX = 0.02  # [rad] electrical angle per RK4 step (w_e h): 100 us up to 100 rad/s
 
 _TWO_PI_3 = 2.0 * math.pi / 3.0
 _SQRT3 = math.sqrt(3.0)
+_COS120 = -0.5
+_SIN120 = math.sqrt(3.0) / 2.0
+
+# the motor constants as a tuple (`_constants`), what the derivative functions take
+Q_RS, Q_LD, Q_LQ, Q_PP, Q_HMAX = range(5)
 _OPEN_TOL = 1e-9       # relative: a phase current this small is the held-open phase
 
 
@@ -100,16 +115,39 @@ class SynrmParams:
 @njit(cache=True)
 def phase_currents(i_d, i_q, theta_e):
     """(i_a, i_b, i_c) [A] by the inverse Park transform."""
-    ia = i_d * math.cos(theta_e) - i_q * math.sin(theta_e)
-    ib = i_d * math.cos(theta_e - _TWO_PI_3) - i_q * math.sin(theta_e - _TWO_PI_3)
-    ic = i_d * math.cos(theta_e + _TWO_PI_3) - i_q * math.sin(theta_e + _TWO_PI_3)
-    return ia, ib, ic
+    return _phase_currents_cs(i_d, i_q, math.cos(theta_e), math.sin(theta_e))
 
 
 @njit(cache=True)
-def _rates(z, p, v_al, v_be, open_phase, steps_part):
+def _phase_angle(c, s, x):
+    """(cos, sin) of theta_e - x 2pi/3 from c, s = cos, sin theta_e (x = 0, 1, 2)."""
+    if x == 0:
+        return c, s
+    if x == 1:
+        return c * _COS120 + s * _SIN120, s * _COS120 - c * _SIN120
+    return c * _COS120 - s * _SIN120, s * _COS120 + c * _SIN120
+
+
+@njit(cache=True)
+def _phase_currents_cs(i_d, i_q, c, s):
+    """`phase_currents` from c, s = cos, sin theta_e."""
+    c1, s1 = _phase_angle(c, s, 1)
+    c2, s2 = _phase_angle(c, s, 2)
+    return i_d * c - i_q * s, i_d * c1 - i_q * s1, i_d * c2 - i_q * s2
+
+
+@njit(cache=True)
+def _constants(p):
+    """(r_s, L_d, L_q, pole pairs, h_max) of p: scalars by value for the hot path (an
+    array argument costs a reference-count update per call that is not inlined)."""
+    return (p[P_RS], p[P_LD], p[P_LQ], 0.5 * p[P_P0], p[L.P_HMAX])
+
+
+@njit(cache=True)
+def _rates(z, c, s, q, mc, v_al, v_be, open_phase, steps_part):
     """Derivative of z = (i_d, i_q, w, theta, int T_e, int T_L, int v_d, int v_q).
 
+    c, s = cos, sin of theta_e = pp z[3]; q, mc the motor's and the mechanics' constants.
     open_phase = -1: (v_al, v_be) is the applied voltage. 0..2: that phase is held open at
     zero current; its leg voltage lam (floating) is solved so that d i_open/dt = 0 and added
     to (v_al, v_be), which then holds the other two legs' contribution.
@@ -117,20 +155,15 @@ def _rates(z, p, v_al, v_be, open_phase, steps_part):
     i_d = z[0]
     i_q = z[1]
     w = z[2]
-    pp = 0.5 * p[P_P0]
-    th = pp * z[3]
+    pp = q[Q_PP]
     w_e = pp * w
-    c = math.cos(th)
-    s = math.sin(th)
     v_d = v_al * c + v_be * s
     v_q = -v_al * s + v_be * c
-    rs = p[P_RS]
-    ld = p[P_LD]
-    lq = p[P_LQ]
+    rs = q[Q_RS]
+    ld = q[Q_LD]
+    lq = q[Q_LQ]
     if open_phase >= 0:
-        ang = th - open_phase * _TWO_PI_3
-        co = math.cos(ang)
-        so = math.sin(ang)
+        co, so = _phase_angle(c, s, open_phase)
         g_d = (2.0 / 3.0) * co
         g_q = -(2.0 / 3.0) * so
         free = (co * (v_d - rs * i_d + w_e * lq * i_q) / ld
@@ -142,18 +175,33 @@ def _rates(z, p, v_al, v_be, open_phase, steps_part):
     did = (v_d - rs * i_d + w_e * lq * i_q) / ld
     diq = (v_q - rs * i_q - w_e * ld * i_d) / lq
     te = 1.5 * pp * (ld - lq) * i_d * i_q
-    tl = load_torque(p, steps_part, w)
-    dw, dth = rotor_rates(p, w, te, tl)
+    dw, dth, tl = mechanics_rates(mc, w, te, steps_part)
     return (did, diq, dw, dth, te, tl, v_d, v_q)
 
 
 @njit(cache=True)
-def _rk4(z, h, p, v_al, v_be, open_phase, steps_part):
-    k1 = _rates(z, p, v_al, v_be, open_phase, steps_part)
-    k2 = _rates(axpy8(z, 0.5 * h, k1), p, v_al, v_be, open_phase, steps_part)
-    k3 = _rates(axpy8(z, 0.5 * h, k2), p, v_al, v_be, open_phase, steps_part)
-    k4 = _rates(axpy8(z, h, k3), p, v_al, v_be, open_phase, steps_part)
-    return rk4_combine8(z, h, k1, k2, k3, k4)
+def _rk4(z, cs, h, q, mc, v_al, v_be, open_phase, steps_part):
+    """One RK4 step of length h from z; cs = (cos, sin) of theta_e = pp z[3].
+
+    Returns (z at t + h, (cos, sin) of its theta_e)."""
+    pp = q[Q_PP]
+    c, s = cs
+    k1 = _rates(z, c, s, q, mc, v_al, v_be, open_phase, steps_part)
+    c2, s2 = rotate(c, s, pp * (0.5 * h) * k1[3])
+    k2 = _rates(axpy8(z, 0.5 * h, k1), c2, s2, q, mc, v_al, v_be, open_phase, steps_part)
+    c3, s3 = rotate(c, s, pp * (0.5 * h) * k2[3])
+    k3 = _rates(axpy8(z, 0.5 * h, k2), c3, s3, q, mc, v_al, v_be, open_phase, steps_part)
+    c4, s4 = rotate(c, s, pp * h * k3[3])
+    k4 = _rates(axpy8(z, h, k3), c4, s4, q, mc, v_al, v_be, open_phase, steps_part)
+    z1 = rk4_combine8(z, h, k1, k2, k3, k4)
+    return z1, rotate(c, s, pp * (z1[3] - z[3]))
+
+
+@njit(cache=True)
+def _angle(z, q):
+    """(cos, sin) of theta_e in state z, from libm."""
+    th = q[Q_PP] * z[3]
+    return math.cos(th), math.sin(th)
 
 
 @njit(cache=True)
@@ -163,34 +211,45 @@ def _alpha_beta(l0, l1, l2):
 
 
 @njit(cache=True)
-def _segment(z, p, v_al, v_be, length, steps_part):
-    n = n_substeps(length, p[L.P_HMAX])
-    h = length / n
-    for _ in range(n):
-        z = _rk4(z, h, p, v_al, v_be, -1, steps_part)
-    return z
+def _h_max(q, w):
+    """[s] the longest RK4 sub-step at mechanical speed w: h_max, or less at high speed
+    (at most ANGLE_STEP_MAX of electrical angle per step)."""
+    h_max = q[Q_HMAX]
+    w_e = abs(q[Q_PP] * w)
+    if w_e * h_max > ANGLE_STEP_MAX:
+        return ANGLE_STEP_MAX / w_e
+    return h_max
 
 
 @njit(cache=True)
-def _phase_current(z, p, x):
-    th = 0.5 * p[P_P0] * z[3] - x * _TWO_PI_3
+def _segment(z, cs, q, mc, v_al, v_be, length, steps_part):
+    """Advance z over `length` at the stator voltage (v_al, v_be); returns (z, cs)."""
+    n = n_substeps(length, _h_max(q, z[2]))
+    h = length / n
+    for _ in range(n):
+        z, cs = _rk4(z, cs, h, q, mc, v_al, v_be, -1, steps_part)
+    return z, cs
+
+
+@njit(cache=True)
+def _phase_current(z, q, x):
+    th = q[Q_PP] * z[3] - x * _TWO_PI_3
     return z[0] * math.cos(th) - z[1] * math.sin(th)
 
 
 @njit(cache=True)
-def _diode_config(z, p):
+def _diode_config(z, q, vdc):
     """(open phase or -1, leg levels) of the diode-conducting inverter in state z.
 
     open = 3 means no current at all. Levels: 0 for a positive phase current, v_dc for a
     negative one, 0 for the open phase (its floating voltage is solved in `_rates`).
     """
-    vdc = p[L.P_VDC]
     mag = abs(z[0]) + abs(z[1])
     if mag == 0.0:
         return 3, 0.0, 0.0, 0.0
-    i0 = _phase_current(z, p, 0)
-    i1 = _phase_current(z, p, 1)
-    i2 = _phase_current(z, p, 2)
+    i0 = _phase_current(z, q, 0)
+    i1 = _phase_current(z, q, 1)
+    i2 = _phase_current(z, q, 2)
     open_phase = -1
     small = _OPEN_TOL * mag
     if abs(i0) <= small:
@@ -206,57 +265,58 @@ def _diode_config(z, p):
 
 
 @njit(cache=True)
-def _diode_segment(z, p, length, steps_part):
+def _diode_segment(z, q, mc, vdc, length, steps_part):
     """Advance z over `length` with every switch off: diode conduction with zero stops."""
-    n = n_substeps(length, p[L.P_HMAX])
+    n = n_substeps(length, _h_max(q, z[2]))
     h = length / n
     for _ in range(n):
         remaining = h
         while remaining > 0.0:
-            open_phase, l0, l1, l2 = _diode_config(z, p)
+            open_phase, l0, l1, l2 = _diode_config(z, q, vdc)
+            cs = _angle(z, q)
             if open_phase == 3:
                 # no current and no magnet: the currents stay zero; the rotor coasts
-                z = _rk4(z, remaining, p, 0.0, 0.0, -1, steps_part)
+                z = _rk4(z, cs, remaining, q, mc, 0.0, 0.0, -1, steps_part)[0]
                 z = (0.0, 0.0, z[2], z[3], z[4], z[5], 0.0, 0.0)
                 break
             v_al, v_be = _alpha_beta(l0, l1, l2)
-            z1 = _rk4(z, remaining, p, v_al, v_be, open_phase, steps_part)
+            z1 = _rk4(z, cs, remaining, q, mc, v_al, v_be, open_phase, steps_part)[0]
             # a conducting phase whose current changes sign ends the configuration
             j_event = -1
             for x in range(3):
                 if x != open_phase:
-                    if _phase_current(z, p, x) * _phase_current(z1, p, x) < 0.0:
+                    if _phase_current(z, q, x) * _phase_current(z1, q, x) < 0.0:
                         j_event = x
                         break
             if j_event < 0:
                 z = z1
                 break
-            g0 = _phase_current(z, p, j_event)
+            g0 = _phase_current(z, q, j_event)
             sign = 1.0 if g0 > 0.0 else -1.0
             h_lo = 0.0
             g_lo = sign * g0
             h_hi = remaining
-            g_hi = sign * _phase_current(z1, p, j_event)
+            g_hi = sign * _phase_current(z1, q, j_event)
             side = 0
             for _ in range(ROOT_MAX_ITER):
                 if h_hi - h_lo <= ROOT_TOL * remaining:
                     break
                 h_new = secant_point(h_lo, g_lo, h_hi, g_hi)
-                g_new = sign * _phase_current(_rk4(z, h_new, p, v_al, v_be, open_phase, steps_part),
-                                              p, j_event)
+                g_new = sign * _phase_current(_rk4(z, cs, h_new, q, mc, v_al, v_be, open_phase,
+                                                   steps_part)[0], q, j_event)
                 if g_new == 0.0:
                     h_lo = h_new
                     h_hi = h_new
                     break
                 h_lo, g_lo, h_hi, g_hi, side = illinois_update(h_lo, g_lo, h_hi, g_hi, h_new, g_new, side)
             h_event = secant_point(h_lo, g_lo, h_hi, g_hi) if h_hi > h_lo else h_lo
-            z = _rk4(z, h_event, p, v_al, v_be, open_phase, steps_part)
+            z = _rk4(z, cs, h_event, q, mc, v_al, v_be, open_phase, steps_part)[0]
             if open_phase >= 0:
                 # the pair current reached zero: all three are zero now
                 z = (0.0, 0.0, z[2], z[3], z[4], z[5], z[6], z[7])
             else:
                 # remove the residual of the crossing phase exactly (projection along it)
-                th = 0.5 * p[P_P0] * z[3] - j_event * _TWO_PI_3
+                th = q[Q_PP] * z[3] - j_event * _TWO_PI_3
                 ij = z[0] * math.cos(th) - z[1] * math.sin(th)
                 z = (z[0] - ij * math.cos(th), z[1] + ij * math.sin(th),
                      z[2], z[3], z[4], z[5], z[6], z[7])
@@ -264,14 +324,18 @@ def _diode_segment(z, p, length, steps_part):
     return z
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y):
     mode = p[L.P_ROTOR]
     if mode == L.ROTOR_LOCKED:
         x[2] = 0.0
     elif mode == L.ROTOR_DRIVEN:
         x[2] = p[L.P_DRIVEN_SPEED]
+    q = _constants(p)
+    mc = mechanics_constants(p)
+    vdc = p[L.P_VDC]
     z = (x[0], x[1], x[2], x[3], 0.0, 0.0, 0.0, 0.0)
+    cs = _angle(z, q)   # the tick's libm trig calls (outside diode conduction)
     acc0 = 0.0
     acc1 = 0.0
     acc2 = 0.0
@@ -287,16 +351,15 @@ def _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y):
         steps_part = step_torque(p, t + mid)
         length = nxt - tau
         if diodes:
-            ia0, ib0, ic0 = phase_currents(z[0], z[1], 0.5 * p[P_P0] * z[3])
             vd0 = z[6]
             vq0 = z[7]
-            z = _diode_segment(z, p, length, steps_part)
+            z = _diode_segment(z, q, mc, vdc, length, steps_part)
+            cs = _angle(z, q)
             # mean phase voltage: v_abc from the tick's integral of v_dq is not separable
             # per phase here; use the inverse Park of the segment's mean v_dq at mid-angle
-            th = 0.5 * p[P_P0] * z[3]
             ud = (z[6] - vd0) / length
             uq = (z[7] - vq0) / length
-            ua, ub, uc = phase_currents(ud, uq, th)
+            ua, ub, uc = _phase_currents_cs(ud, uq, cs[0], cs[1])
         else:
             l0, l1, l2 = levels_at(mid, a, b, v_in, v_out)
             common = (l0 + l1 + l2) / 3.0
@@ -304,7 +367,7 @@ def _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y):
             ub = l1 - common
             uc = l2 - common
             v_al, v_be = _alpha_beta(l0, l1, l2)
-            z = _segment(z, p, v_al, v_be, length, steps_part)
+            z, cs = _segment(z, cs, q, mc, v_al, v_be, length, steps_part)
         acc0 += ua * length
         acc1 += ub * length
         acc2 += uc * length
@@ -350,7 +413,7 @@ def step_voltages(x, p, u, t, ts, y):
 @njit(cache=True)
 def measure(x, p, m):
     """m = [i_a, i_b, i_c, v_dc, theta_M] at the sampling instant."""
-    ia, ib, ic = phase_currents(x[0], x[1], 0.5 * p[P_P0] * x[3])
+    ia, ib, ic = phase_currents(x[0], x[1], 0.5 * p[P_P0] * x[3])   # 2 libm calls, not 6
     m[0] = ia
     m[1] = ib
     m[2] = ic

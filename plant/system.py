@@ -29,7 +29,8 @@ def build_params(motor: dict, mechanics: dict | None = None, load: dict | None =
 
     From the scenario's [motor], [mechanics], [load], [converter] tables (dicts; missing
     keys take their defaults, unknown keys are refused with a ValueError naming them).
-    h_max [s]: the longest RK4 sub-step (the motor module's DEFAULT_H_MAX if None).
+    h_max [s]: the longest RK4 sub-step (the motor module's DEFAULT_H_MAX for the
+    converter model if None).
     """
     if not isinstance(motor, dict):
         raise ValueError(f"motor: must be a table, got {motor!r}")
@@ -41,7 +42,7 @@ def build_params(motor: dict, mechanics: dict | None = None, load: dict | None =
     conv = ConverterParams.from_dict(converter or {}, motor=kind)
     mech = MechanicsParams.from_dict(mechanics or {}, motor=kind)
     ld = LoadParams.from_dict(load or {})
-    h = module.DEFAULT_H_MAX if h_max is None else float(h_max)
+    h = module.DEFAULT_H_MAX[conv.model] if h_max is None else float(h_max)
     if not 0.0 < h <= 1.0:
         raise ValueError(f"h_max: must be in (0, 1] s, got {h_max!r}")
     p = layout.assemble(motor_params.pack(), conv.pack(h), mech.pack(), ld.pack(), ld.pack_steps())

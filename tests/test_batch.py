@@ -134,3 +134,66 @@ def test_generated_loop_is_cached_across_processes(tmp_path):
     second = float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
                                   capture_output=True, text=True).stdout)
     assert second < first
+
+
+def test_every_isr_call_is_timed_in_the_compiled_loop():
+    """The loop runs without reference counting (_nrt=False) and times ISRs with
+    firmware.clock: each call still lands in the timing record, consistently."""
+    from firmware.scheduler import T_COUNT, T_HIST, T_MAX, T_MIN, T_SUM
+
+    scenario = load_scenario("synrm-speed-step", ["scenario.duration=0.05"])
+    result = batch.run_batch(scenario)
+    timing = result.timing
+    assert list(timing[:, T_COUNT]) == [500, 50, 50]    # 10 kHz and two 1 kHz ISRs
+    for row in timing:
+        assert row[T_HIST:].sum() == row[T_COUNT]
+        assert 0 < row[T_MIN] <= row[T_SUM] / row[T_COUNT] <= row[T_MAX]
+
+
+# ------------------------------------------------------------------------------------
+# firmware.clock: the clock the loop (and every firmware tick) times the ISRs with
+
+
+def test_clock_reads_monotonic_nanoseconds():
+    import time
+
+    from numba import njit
+
+    from firmware import clock
+
+    @njit
+    def reads(n, out):
+        for i in range(n):
+            out[i] = clock.monotonic_ns()
+
+    out = np.zeros(100_000, dtype=np.int64)
+    reads(out.size, out)
+    assert np.all(np.diff(out) >= 0)                   # never backwards
+    before = time.monotonic_ns()
+    reads(1, out)
+    after = time.monotonic_ns()
+    # on CLOCK_MONOTONIC's scale (the TSC is calibrated to it at import)
+    assert before - 1_000_000 <= out[0] <= after + 1_000_000
+    # durations agree with the kernel's clock
+    reads(1, out)
+    t0 = time.perf_counter_ns()
+    time.sleep(0.03)
+    reads(1, out[1:])
+    wall = time.perf_counter_ns() - t0
+    assert abs((out[1] - out[0]) - wall) < 0.01 * wall + 200_000
+    assert clock.clock_source() in clock.SOURCES
+    if clock.clock_source() == "tsc":
+        assert 0.05 < clock.tsc_ns_per_tick() < 10.0   # a 0.1-20 GHz counter
+
+
+def test_clock_source_can_be_forced_and_is_checked():
+    code = ("from firmware import clock; from hil.timing import clock_overhead_ns; "
+            "print(clock.clock_source(), clock_overhead_ns()['min_ns'] > 0)")
+    env = {**os.environ, "HIL_CLOCK": "clock_gettime"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                         capture_output=True, text=True).stdout.split()
+    assert out == ["clock_gettime", "True"]
+    bad = subprocess.run([sys.executable, "-c", code], env={**os.environ, "HIL_CLOCK": "sundial"},
+                         capture_output=True, text=True)
+    assert bad.returncode != 0
+    assert "HIL_CLOCK: must be one of clock_gettime, tsc, got 'sundial'" in bad.stderr

@@ -104,3 +104,34 @@ def test_sensor_parameter_errors_name_the_key():
         SensorParams(adc_bits=20)
     with pytest.raises(ValueError, match="sensors.adc_nose: unknown key"):
         SensorParams.from_dict({"adc_nose": 1.0})
+
+
+def test_precomputed_scales_give_the_formula_codes_exactly():
+    """`pack` derives 2^bits, the current scale, the zero code and the revolution shift
+    once; the codes must be those of the documented formula, computed here per call."""
+    rng = np.random.default_rng(11)
+    for bits, gain, offset, lines, direction in ((12, 1.0, 0.0, 1024, 1), (16, 1.013, -3.5, 256, -1),
+                                                 (10, 0.97, 2.25, 4096, 1), (8, 1.0, 0.0, 1, -1)):
+        sp = SensorParams(adc_bits=bits, adc_gain=gain, adc_offset=offset, encoder_lines=lines,
+                          encoder_direction=direction).pack()
+        state = new_rng(0)
+        codes = np.zeros(6, np.int32)
+        full = 2.0 ** bits
+        cpr = 4 * lines
+        prev_rev = None
+        for _ in range(300):
+            m = np.array([*rng.uniform(-25.0, 25.0, 3), rng.uniform(0.0, 550.0),
+                          rng.uniform(-50.0, 50.0)])
+            sample(m, sp, state, codes)
+            zero = 0.5 * full + offset
+            scale = gain * full / (2.0 * 20.0)
+            for ch in range(3):
+                want = min(max(math.floor(m[ch] * scale + zero + 0.5), 0), full - 1)
+                assert codes[ch] == want
+            assert codes[3] == min(max(math.floor(m[3] * gain * full / 500.0 + offset + 0.5), 0),
+                                   full - 1)
+            absolute = math.floor(direction * m[4] * cpr / (2.0 * math.pi))
+            assert codes[4] == absolute & 0xFFFF
+            rev = absolute // cpr   # Python's floor division, negative angles included
+            assert codes[5] == (0 if prev_rev is None or rev == prev_rev else 1)
+            prev_rev = rev

@@ -6,6 +6,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from plant import Plant
+from plant.layout import P_HMAX as L_HMAX
 from plant.openloop import constant_gates, run_gates, run_voltages
 
 TS = 100e-6
@@ -143,3 +144,17 @@ def test_switch_off_currents_decay_to_exactly_zero_through_diodes():
     free = i_abc[300, 0] * np.exp(-k_zero * TS * RS / LD)
     assert free > 0.5 * i_abc[300, 0]
     assert np.all(np.sign(i_abc[300:300 + k_zero, 0]) >= 0)       # no reversal
+
+
+def test_one_step_per_tick_is_accurate_at_top_speed():
+    """SynRM takes a whole 100 us tick in one RK4 step (DEFAULT_H_MAX): at 150 rad/s
+    (w_e h = 0.03 rad per step, the scenarios' top speed) it must stay within the bounds."""
+    plant = Plant({"kind": "synrm"}, mechanics={"theta0": 0.2})
+    assert plant.p[L_HMAX] == TS
+    plant.x[2] = 150.0
+    n = 300
+    u = np.tile([80.0, -10.0, -70.0], (n, 1))
+    res = run_voltages(plant, u)
+    ref = reference([(k * TS, (k + 1) * TS, u[k]) for k in range(n)], res.x[0])
+    _errors(res.x[1:], ref)
+    assert np.max(abs(res.x[:, :2])) > 1.0     # currents flowed against the speed voltage

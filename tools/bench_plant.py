@@ -1,7 +1,7 @@
 """Benchmark of the plant kernels: cost per 100 us tick, average and switching models.
 
 Calls each motor's njit `step` in a compiled loop (no Python per tick) under a varying PWM
-pattern, and prints the cost per tick in microseconds, with the targets
+pattern, and prints the cost per tick in microseconds (best of 5), with the targets
 (average <= 0.5 us, switching-resolved <= 2 us). Usage:
 
     python tools/bench_plant.py [--ticks N]
@@ -19,7 +19,7 @@ from plant import Plant
 TARGETS_US = {"average": 0.5, "switching": 2.0}
 
 
-@njit
+@njit(_nrt=False)  # as hil.nodes.batch's loop: arrays without reference counting
 def _run(step, x, p, gates, ts, y):
     n = gates.shape[0]
     for k in range(n):

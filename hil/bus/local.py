@@ -38,10 +38,16 @@ Semantics (those of a vcan broadcast domain, for the processes of one user on on
   between sends (up to ``max_backlog`` frames per node, default 250,000).
 - join: a node receives exactly the frames whose send starts after its constructor has
   returned. Leave: ``shutdown()`` (or process death) removes the node.
+- filters (``can_filters``, ``set_filters``) act at the senders, as SocketCAN's
+  CAN_RAW_FILTER acts in the kernel: a frame no filter of a node matches is never queued
+  for it, so a node that listens to a few IDs (a host that needs the 1 kHz frames only)
+  neither costs the senders a send per frame nor holds them up with a full queue. They
+  take effect for the frames sent after the senders' next re-scan (a ``set_filters``
+  bumps the generation); ``recv`` applies them once more, as python-can does.
 
 Mechanism: a per-user directory that only the user can enter (mode 0700; we refuse one
 that is owned by someone else or open to others), one subdirectory per channel, in it one
-Unix-domain datagram socket per node, ``<pid>-<token>.sock``, plus ``.lock`` (flock: the
+Unix-domain datagram socket per node, ``<pid>-<token>.sock``, its filters, if any, in ``<pid>-<token>.filters`` (JSON), plus ``.lock`` (flock: the
 channel lock) and ``.generation`` (a u64, mmap-shared, bumped under the lock whenever a
 node joins or leaves; every membership change happens under the lock). A sender reads the
 generation (a memory read), re-scans the directory only if it has changed (no per-frame
@@ -66,6 +72,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import json
 import mmap
 import os
 import re
@@ -103,11 +110,13 @@ VERSION = 1
 DATAGRAM = struct.Struct("<2sBBId" "IBBBB64s")
 DATAGRAM_SIZE = DATAGRAM.size  # 88 bytes
 HEAD = struct.Struct("<2sBBIdIBBBB")  # everything before canfd_frame.data
+_RAW_FIELDS = struct.Struct("<I8xIBB")  # from offset 4: sender token, (timestamp), can_id, len, flags
 HEADER_SIZE = 16
 DATA_OFFSET = HEADER_SIZE + 8  # start of canfd_frame.data
 assert DATAGRAM_SIZE == HEADER_SIZE + 72
 
 SOCKET_SUFFIX = ".sock"
+FILTERS_SUFFIX = ".filters"
 LOCK_NAME = ".lock"
 GENERATION_NAME = ".generation"
 SUN_PATH_MAX = 107  # sizeof(sun_path) - 1 on Linux
@@ -204,7 +213,9 @@ def _remove_channel_if_dead(directory: str) -> bool:
             pass
         finally:
             probe.close()
-    for name in (GENERATION_NAME, LOCK_NAME):
+    with os.scandir(directory) as entries:
+        leftovers = [e.name for e in entries if e.name.endswith(FILTERS_SUFFIX)]
+    for name in leftovers + [GENERATION_NAME, LOCK_NAME]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(os.path.join(directory, name))
     try:
@@ -263,6 +274,42 @@ def channel_dir(channel: str, base_dir: Optional[str] = None) -> str:
     return os.path.join(base_dir or default_base_dir(), channel)
 
 
+def _compile_filters(filters) -> tuple:
+    """python-can filters -> ((can_id, can_mask, extended or None), ...), checked."""
+    out = []
+    for f in filters:
+        try:
+            can_id, can_mask = int(f["can_id"]), int(f["can_mask"])
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"hil_local: a filter needs integer 'can_id' and 'can_mask', got {f!r}") from None
+        extended = f.get("extended")
+        out.append((can_id, can_mask, None if extended is None else bool(extended)))
+    return tuple(out)
+
+
+def _read_filters(path: str) -> Optional[tuple]:
+    """A peer's published filters, or None (it takes every frame)."""
+    try:
+        with open(path) as f:
+            return tuple((int(a), int(b), None if c is None else bool(c)) for a, b, c in json.load(f))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, TypeError):
+        return None  # unreadable: deliver everything rather than lose frames
+
+
+def _accepts(filters: tuple, raw_id: int) -> bool:
+    """Whether a frame of SocketCAN-style `raw_id` passes python-can `filters` (any one)."""
+    extended = bool(raw_id & CAN_EFF_FLAG)
+    arbitration_id = raw_id & (CAN_EFF_MASK if extended else CAN_SFF_MASK)
+    for can_id, can_mask, ext in filters:
+        if ext is not None and ext != extended:
+            continue
+        if (can_id ^ arbitration_id) & can_mask == 0:
+            return True
+    return False
+
+
 class LocalBus(BusABC):
     """A python-can bus on a local channel (see the module docstring for the semantics)."""
 
@@ -309,6 +356,8 @@ class LocalBus(BusABC):
         self._rx_lock = threading.Lock()  # one reader of the socket/backlog at a time
         self._backlog: deque[bytes] = deque()  # frames drained from our socket while blocked
         self._peers: list[tuple[str, socket.socket]] = []  # (socket file name, connected socket)
+        self._peer_filters: dict[str, tuple] = {}  # socket file name -> its filters (filtering peers only)
+        self._own_filters: Optional[tuple] = None  # ours, as _accepts() takes them
         self._heard_token = -1      # sender token of the last frame received
         self._heard_suffix = ""     # its socket file name's ending: "-<token>.sock"
         self._generation_seen = -1
@@ -380,6 +429,7 @@ class LocalBus(BusABC):
         self._generation_seen = self._generation[0]
         current = dict(self._peers)
         peers: list[tuple[str, socket.socket]] = []
+        peer_filters: dict[str, tuple] = {}
         removed_stale = False
         with os.scandir(self._dir) as entries:
             names = sorted(e.name for e in entries if e.name.endswith(SOCKET_SUFFIX))
@@ -401,18 +451,40 @@ class LocalBus(BusABC):
                     continue
                 sock.setblocking(True)  # we pass MSG_DONTWAIT per send and poll ourselves
             peers.append((name, sock))
+            filters = _read_filters(os.path.join(self._dir, name[:-len(SOCKET_SUFFIX)] + FILTERS_SUFFIX))
+            if filters is not None:
+                peer_filters[name] = filters
         for sock in current.values():
             sock.close()
         self._peers = peers
+        self._peer_filters = peer_filters
         if removed_stale:
             self._bump_generation()
             self._generation_seen = self._generation[0]
 
     def _remove_stale(self, name: str) -> None:
-        try:
-            os.unlink(os.path.join(self._dir, name))
-        except FileNotFoundError:
-            pass
+        for file_name in (name, name[:-len(SOCKET_SUFFIX)] + FILTERS_SUFFIX):
+            try:
+                os.unlink(os.path.join(self._dir, file_name))
+            except FileNotFoundError:
+                pass
+
+    def _apply_filters(self, filters) -> None:
+        """Publish our filters to the senders (see the module docstring): BusABC's hook."""
+        self._own_filters = None if not filters else _compile_filters(filters)
+        if self._sock is None:
+            return
+        path = self._path[:-len(SOCKET_SUFFIX)] + FILTERS_SUFFIX
+        with self._tx_lock, self._channel_locked(None):
+            if self._own_filters is None:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(path)
+            else:
+                tmp = path + ".tmp"
+                with open(tmp, "w") as f:
+                    json.dump([list(f_) for f_ in self._own_filters], f)
+                os.replace(tmp, path)
+            self._bump_generation()
 
     def _drop_peer(self, name: str, sock: socket.socket, deadline: Optional[float]) -> None:
         """A peer refused a frame: its process is gone. Remove its socket file."""
@@ -485,7 +557,8 @@ class LocalBus(BusABC):
         """Send `msg` to every other node; block up to `timeout` [s] (None: for ever)."""
         if self._sock is None:
             raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down")
-        self._fan_out(self._pack(msg), timeout)
+        datagram = self._pack(msg)
+        self._fan_out(datagram, timeout, _RAW_FIELDS.unpack_from(datagram, 4)[1])
 
     def send_frame(self, can_id: int, data, is_fd: bool = False, bitrate_switch: bool = False,
                    timeout: Optional[float] = None) -> None:
@@ -509,9 +582,9 @@ class LocalBus(BusABC):
                 raise ValueError(f"hil_local: CAN FD frame sent on a classic bus (channel {self.channel}, fd=False)")
             flags = CANFD_FDF | (CANFD_BRS if bitrate_switch else 0)
         self._fan_out(DATAGRAM.pack(MAGIC, VERSION, 0, self._token, time.time(), can_id, length,
-                                    flags, 0, 0, payload), timeout)
+                                    flags, 0, 0, payload), timeout, can_id)
 
-    def _fan_out(self, datagram: bytes, timeout: Optional[float]) -> None:
+    def _fan_out(self, datagram: bytes, timeout: Optional[float], can_id: int) -> None:
         """The datagram to every other node (see send)."""
         deadline = None if timeout is None else time.monotonic() + max(0.0, float(timeout))
         with self._tx_lock:
@@ -524,7 +597,12 @@ class LocalBus(BusABC):
                 peers = self._peers
                 if len(peers) > 1 and self._heard_suffix and not peers[0][0].endswith(self._heard_suffix):
                     self._answer_first(peers)
+                peer_filters = self._peer_filters
                 for name, sock in peers:
+                    if peer_filters:
+                        filters = peer_filters.get(name)
+                        if filters is not None and not _accepts(filters, can_id):
+                            continue  # it does not listen to this ID: never queued for it
                     try:
                         sock.send(datagram, socket.MSG_DONTWAIT)
                     except BlockingIOError:
@@ -685,6 +763,47 @@ class LocalBus(BusABC):
                 if datagram is None:
                     return None, False
         return self._unpack(datagram), False
+
+    def recv_frame(self, timeout: Optional[float] = None) -> Optional[tuple[int, bytes]]:
+        """The next frame as (can_id, data bytes), without a can.Message; None on timeout.
+
+        The same frames, order and waiting (busy_poll, then the kernel) as recv(), for
+        node loops that receive tens of thousands of frames a second (a can.Message
+        costs 1-3 us to build). `can_id` is the arbitration ID with SocketCAN's flags
+        (CAN_EFF_FLAG, CAN_RTR_FLAG, CAN_ERR_FLAG) left in, so a standard data frame's
+        can_id is its ID; FD frames on a classic (fd=False) bus are skipped, as recv()
+        skips them. The node's filters apply, as in recv()."""
+        sock = self._sock
+        if sock is None:
+            raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down")
+        deadline = None if timeout is None else time.perf_counter() + max(0.0, timeout)
+        while True:
+            with self._rx_lock:
+                if self._backlog:
+                    datagram = self._backlog.popleft()
+                else:
+                    try:
+                        datagram = self._read_datagram(sock, timeout)
+                    except OSError as error:
+                        if self._sock is None:
+                            raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down") from None
+                        raise CanOperationError(f"hil_local: receive failed on channel {self.channel}: {error}") from error
+                    if datagram is None:
+                        return None
+            if len(datagram) != DATAGRAM_SIZE or datagram[2] != VERSION or datagram[:2] != MAGIC:
+                self._unpack(datagram)  # raises its one-line error
+            token, can_id, length, flags = _RAW_FIELDS.unpack_from(datagram, 4)
+            if token != self._heard_token:
+                self._heard_token = token
+                self._heard_suffix = f"-{token:08x}{SOCKET_SUFFIX}"
+            if (flags & CANFD_FDF and not self.fd) or (
+                    self._own_filters is not None and not _accepts(self._own_filters, can_id)):
+                if deadline is not None:
+                    timeout = max(0.0, deadline - time.perf_counter())
+                continue  # a classic socket does not see FD frames; a filtered-out ID
+            if can_id & CAN_RTR_FLAG:
+                return can_id, b""
+            return can_id, datagram[DATA_OFFSET:DATA_OFFSET + length]
 
     def _read_datagram(self, sock: socket.socket, timeout: Optional[float]) -> Optional[bytes]:
         try:

@@ -70,8 +70,13 @@ from {plant_module} import measure as plant_measure, step as plant_step
 
 SLOW = {slow}
 
+# _nrt=False: this loop's arrays are owned by the caller (run_batch keeps them alive), so it
+# unboxes them without a reference-counted meminfo; every callee's incref/decref of them is
+# then a null check instead of an atomic update: a third of the tick's time otherwise.
+# Nothing here allocates (it could not: without NRT an allocation does not compile).
 
-@njit(cache=True, nogil=True)
+
+@njit(cache=True, nogil=True, _nrt=False)
 def _log(log_tick, log_id, log_len, log_data, log_n, tick, can_id, buf, length):
     i = log_n[0]
     log_tick[i] = tick
@@ -82,7 +87,7 @@ def _log(log_tick, log_id, log_len, log_data, log_n, tick, can_id, buf, length):
     log_n[0] = i + 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
 def run_ticks(k0, k1, last_ms, ts, x, p, sp, rng, m, codes, y, gate, next_gate,
               inputs, state, params, outputs, counters, timing, probe,
               fw_codes, fw_gate, sample_buf, gate_buf, status_buf, command_buf,

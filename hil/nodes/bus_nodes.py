@@ -1,27 +1,43 @@
 """The plant and firmware nodes on a python-can bus: lock-step or real-time tick loops.
 
-Each loop owns one side (`PlantSide`, `FirmwareSide`) and one bus, and streams its
-per-tick rows to a `RowSink`, so what it recorded survives its own death. They run as
-separate OS processes under `hil run` (or standalone as `hil plant` / `hil firmware`,
-facing any python-can bus), or as threads for the in-process `virtual` bus.
+Each loop owns one side (`PlantSide`, `FirmwareSide`) and one bus, streams its per-tick
+rows to a `RowSink` and, given a `SentFrames`, logs every frame it sends (the host of
+`hil run` merges these logs into the trace, so it need not receive frame by frame), so
+what it recorded survives its own death. They run as separate OS processes under
+`hil run` (or standalone as `hil plant` / `hil firmware`, facing any python-can bus), or
+as threads for the in-process `virtual` bus.
 
 Lock-step (default): the plant sends PlantSample(k), integrates [t_k, t_k+1], then waits
 for GateCommand(k); the firmware waits, on 1 kHz ticks, for DriveCommand(k/10).
 Real-time: tick k starts at t0 + k Ts on the wall clock; a GateCommand that is not there
-by the end of its tick is not latched (the previous gates stay) and counts as a miss.
+by the end of its tick is not latched (the previous gates stay) and counts as a miss. A
+plant that falls more than a period behind its schedule (the machine was busy) moves
+the schedule to now (`resyncs`, `slip_s`) instead of counting every later tick as
+missed; a firmware asked to (`newest_only`) runs the newest of several PlantSamples
+queued only (a drive sees the latest ADC sample) and counts the others (`skipped_samples`).
+
+Frames go through `FrameIO`: raw bytes (`send_frame` / `recv_frame`) on the local bus,
+which has them, a `can.Message` per frame on any other python-can bus.
 """
 from __future__ import annotations
 
+import struct
 import threading
 import time
+from pathlib import Path
 
 import can
+import numpy as np
 
 from hil.errors import NodeError
-from hil.nodes.firmware_side import FirmwareSide
-from hil.nodes.plant_side import BAD_CRC, LATCHED, PlantSide
+from hil.nodes.firmware_side import SLOW_DIVISOR, FirmwareSide
+from hil.nodes.plant_side import LATCHED, PlantSide
 from hil.nodes.sink import RowSink
 from hil.wire import frames
+
+CAN_EFF_FLAG = 0x80000000  # SocketCAN's flags in a raw can_id (extended, remote, error)
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_FLAG = 0x20000000
 
 
 def _message(can_id: int, data) -> can.Message:
@@ -30,12 +46,108 @@ def _message(can_id: int, data) -> can.Message:
                        is_fd=is_fd, bitrate_switch=is_fd)
 
 
+class FrameIO:
+    """Frames of one bus as (can_id, bytes): `send(can_id, data)`, `recv(timeout)`.
+
+    On a bus with `send_frame`/`recv_frame` (hil.bus.local.LocalBus) no can.Message is
+    built; elsewhere (SocketCAN, virtual) python-can's own API. A received can_id keeps
+    SocketCAN's flag bits, so an extended or remote frame never passes for one of ours."""
+
+    def __init__(self, bus: can.BusABC):
+        self.bus = bus
+        self.raw = hasattr(bus, "send_frame") and hasattr(bus, "recv_frame")
+        if self.raw:
+            self.recv = bus.recv_frame
+        self._kind = {can_id: (spec[2], spec[3]) for can_id, spec in frames.FRAMES.items()}
+
+    def send(self, can_id: int, data) -> None:
+        if self.raw:
+            is_fd, brs = self._kind[can_id]
+            self.bus.send_frame(can_id, data, is_fd, brs)
+        else:
+            self.bus.send(_message(can_id, data))
+
+    def recv(self, timeout):  # replaced by bus.recv_frame on a raw bus
+        msg = self.bus.recv(timeout)
+        if msg is None:
+            return None
+        can_id = msg.arbitration_id
+        if msg.is_extended_id:
+            can_id |= CAN_EFF_FLAG
+        if msg.is_remote_frame:
+            can_id |= CAN_RTR_FLAG
+        if msg.is_error_frame:
+            can_id |= CAN_ERR_FLAG
+        return can_id, bytes(msg.data)
+
+
+# ---------------------------------------------------------------------------------------
+# what a node sent, streamed to its parts directory (the host merges them into the trace)
+
+_SENT = struct.Struct("<qii16s")  # trace tick, can_id, length, data (zero-padded)
+SENT_DTYPE = np.dtype([("tick", "<i8"), ("can_id", "<i4"), ("length", "<i4"), ("data", "u1", (16,))])
+assert SENT_DTYPE.itemsize == _SENT.size
+
+
+class SentFrames:
+    """The frames one node sent, in sending order, streamed to `ROLE.frames`.
+
+    Each record is (trace tick, can_id, length, data): the tick the host's trace files
+    the frame under (hil.nodes.recorder). Flushed every `flush_frames` frames and on
+    close, so a node that dies keeps what it had flushed, as its RowSink does (every 1000
+    rows: the plant sends one frame a tick, so its frames and rows stay in step)."""
+
+    def __init__(self, directory, role: str, flush_frames: int = 1000):
+        self.path = Path(directory) / f"{role}.frames"
+        self._file = open(self.path, "wb")
+        self._buf = bytearray()
+        self._n = 0
+        self._flush_frames = int(flush_frames)
+        self.count = 0
+
+    def add(self, tick: int, can_id: int, data) -> None:
+        self._buf += _SENT.pack(tick, can_id, len(data), bytes(data))
+        self._n += 1
+        if self._n >= self._flush_frames:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._buf:
+            self._file.write(self._buf)
+            self.count += self._n
+            self._buf = bytearray()
+            self._n = 0
+        self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self.flush()
+            self._file.close()
+
+
+def read_sent_frames(directory, role: str) -> np.ndarray:
+    """The records a SentFrames wrote (SENT_DTYPE; empty if none; a torn record dropped)."""
+    path = Path(directory) / f"{role}.frames"
+    if not path.exists():
+        return np.zeros(0, dtype=SENT_DTYPE)
+    raw = path.read_bytes()
+    whole = len(raw) // SENT_DTYPE.itemsize * SENT_DTYPE.itemsize
+    return np.frombuffer(raw[:whole], dtype=SENT_DTYPE).copy()
+
+
+def _tick_of(data) -> int:
+    return int.from_bytes(data[0:4], "little")
+
+
 class NodeStats:
     """Counters a node reports at its end."""
 
     def __init__(self):
         self.ticks = 0
         self.missed_deadlines = 0   # real-time: GateCommands not there in time
+        self.resyncs = 0            # real-time: schedule moved after falling behind
+        self.slip_s = 0.0           # [s] real-time: how far the schedule moved in all
+        self.skipped_samples = 0    # real-time: PlantSamples superseded before they ran
         self.unknown_frames = 0     # frames of IDs this node does not use
         self.wall_time = 0.0        # [s]
 
@@ -45,81 +157,112 @@ class NodeStats:
 
 def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
                realtime: bool = False, start_on_command: bool = True, timeout: float = 10.0,
-               stop: threading.Event | None = None) -> NodeStats:
+               stop: threading.Event | None = None, sent: SentFrames | None = None) -> NodeStats:
     """Run the plant for `ticks` ticks on `bus`. Raises NodeError on a silent firmware."""
     stats = NodeStats()
+    io = FrameIO(bus)
+    send, recv = io.send, io.recv
+    clock = time.perf_counter
+    sample_id, gate_id = frames.PLANT_SAMPLE_ID, frames.GATE_COMMAND_ID
     if start_on_command:
-        _wait_for(bus, frames.DRIVE_COMMAND_ID, timeout, stop, "plant: no DriveCommand from the host")
-    wall0 = time.perf_counter()
+        _wait_for(io, frames.DRIVE_COMMAND_ID, timeout, stop, "plant: no DriveCommand from the host")
+    wall0 = clock()
     ts = side.plant.tick
+    start = wall0  # [s] wall time at which the current tick starts (real time)
     for k in range(ticks):
         if stop is not None and stop.is_set():
             break
         if realtime:
-            _sleep_until(wall0 + k * ts)
+            start = wall0 + k * ts + stats.slip_s
+            late = clock() - start
+            if late > ts:  # a period or more behind: the schedule starts again from now
+                stats.resyncs += 1
+                stats.slip_s += late
+                start += late
+            else:
+                _sleep_until(start)
         for data in side.sample_frames():  # after the plan's PlantSample faults
-            bus.send(_message(frames.PLANT_SAMPLE_ID, data))
+            send(sample_id, data)
+            if sent is not None:
+                sent.add(_tick_of(data), sample_id, data)
         sink.add(side.advance())
         # the GateCommands that will answer (0 when the sample was dropped, or the
         # firmware's answer is: the lock-step does not wait for what cannot come)
         expected = side.expected_gates
-        deadline = wall0 + (k + 1) * ts if realtime else time.perf_counter() + timeout
+        deadline = start + ts if realtime else clock() + timeout
         while expected > 0:
-            remaining = deadline - time.perf_counter()
+            remaining = deadline - clock()
             if remaining <= 0:
                 if realtime:
                     stats.missed_deadlines += 1
                     break
                 raise NodeError(f"plant: no GateCommand({k}) from the firmware within {timeout:g} s")
-            msg = bus.recv(remaining)
-            if msg is None:
+            frame = recv(remaining)
+            if frame is None:
                 continue
-            if msg.arbitration_id != frames.GATE_COMMAND_ID:
+            can_id, data = frame
+            if can_id != gate_id:
                 continue
-            side.latch(msg.data)
+            outcome = side.latch(data)
+            if realtime and outcome != LATCHED and _tick_of(data) != k:
+                continue  # a late answer to an earlier tick: not this tick's
             expected -= 1
         stats.ticks = k + 1
-    stats.wall_time = time.perf_counter() - wall0
+    stats.wall_time = clock() - wall0
     sink.close()
+    if sent is not None:
+        sent.close()
     return stats
 
 
 def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink, *,
                   realtime: bool = False, timeout: float = 10.0,
-                  stop: threading.Event | None = None, after_tick=None) -> NodeStats:
+                  stop: threading.Event | None = None, after_tick=None,
+                  sent: SentFrames | None = None, newest_only: bool = False) -> NodeStats:
     """Answer PlantSamples with GateCommands until tick `ticks - 1` (0: for ever).
+
+    `newest_only` (real time): of the PlantSamples queued, run the newest only, as a drive
+    whose ADC result register the next conversion overwrites; the others are counted in
+    `skipped_samples`. Off by default: `hil run --realtime` runs every sample (its ISR
+    timing then covers every tick).
 
     `after_tick(k, side)`, if given, is called after every tick (the real-time overrun
     policy of hil.timing uses it; it may raise NodeError to stop the run)."""
     stats = NodeStats()
+    io = FrameIO(bus)
+    send, recv = io.send, io.recv
+    clock = time.perf_counter
+    sample_id, command_id = frames.PLANT_SAMPLE_ID, frames.DRIVE_COMMAND_ID
+    gate_id, status_id = frames.GATE_COMMAND_ID, frames.DRIVE_STATUS_ID
     side.latest_only = realtime
     held = None  # a PlantSample waiting for its DriveCommand (lock-step)
     rows = 0     # probe rows recorded: one per tick, missed ticks included
-    wall0 = time.perf_counter()
+    width = len(sink.columns)
+    gate_max = -1  # the newest GateCommand tick sent (files DriveStatus in the trace)
+    wall0 = clock()
     last_frame = wall0
     while True:  # until the last tick ran (ticks > 0), or for ever
         if stop is not None and stop.is_set():
             break
-        msg = bus.recv(0.1)
-        now = time.perf_counter()
-        if msg is None:
-            if now - last_frame > timeout and ticks > 0:
+        frame = recv(0.1)
+        if frame is None:
+            if clock() - last_frame > timeout and ticks > 0:
                 raise NodeError(f"firmware: no frame from the plant or the host for {timeout:g} s "
                                 f"(at tick {stats.ticks})")
             continue
-        last_frame = now
-        can_id = msg.arbitration_id
-        if can_id == frames.DRIVE_COMMAND_ID:
-            side.drive_command(msg.data)
+        last_frame = clock()
+        can_id, data = frame
+        if can_id == command_id:
+            side.drive_command(data)
             if held is None:
                 continue
             data, held = held, None
-        elif can_id == frames.PLANT_SAMPLE_ID:
-            data = msg.data
-        else:
+        elif can_id != sample_id:
             if can_id not in frames.FRAMES:
                 stats.unknown_frames += 1
             continue
+        elif realtime and newest_only:  # the newest sample queued: the older ones are superseded
+            data = _newest_sample(recv, side, data, stats)
         k = side.next_tick(data)  # the tick this frame would run (-1: none)
         if k < 0:
             side.plant_sample(data)  # counts it (stale or short), runs nothing
@@ -128,32 +271,55 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
             held = data
             continue
         while rows < k:  # ticks without a PlantSample: the probe holds, as in-process
-            sink.add(side.probe[:len(sink.columns)])
+            sink.add(side.probe[:width])
             rows += 1
         k, status_sent = side.plant_sample(data)
         for gate in side.out_gates:  # after the plan's GateCommand faults
-            bus.send(_message(frames.GATE_COMMAND_ID, gate))
+            send(gate_id, gate)
+            if sent is not None:
+                gate_max = max(gate_max, _tick_of(gate))
+                sent.add(_tick_of(gate), gate_id, gate)
         for status in side.out_status:
-            bus.send(_message(frames.DRIVE_STATUS_ID, status))
-        sink.add(side.probe[:len(sink.columns)])
+            send(status_id, status)
+            if sent is not None:
+                sent.add(max(gate_max, 0) // SLOW_DIVISOR * SLOW_DIVISOR, status_id, status)
+        sink.add(side.probe[:width])
         rows += 1
         stats.ticks += 1
         if after_tick is not None:
             after_tick(k, side)
         if ticks > 0 and k >= ticks - 1:
             break  # the last tick (never faulted) ends the run
-    stats.wall_time = time.perf_counter() - wall0
+    stats.wall_time = clock() - wall0
     sink.close()
+    if sent is not None:
+        sent.close()
     return stats
 
 
-def _wait_for(bus, can_id, timeout, stop, what):
+def _newest_sample(recv, side: FirmwareSide, data, stats: NodeStats):
+    """The newest PlantSample queued after `data` (DriveCommands met on the way are kept)."""
+    while True:
+        frame = recv(0.0)
+        if frame is None:
+            return data
+        can_id, newer = frame
+        if can_id == frames.PLANT_SAMPLE_ID:
+            stats.skipped_samples += 1
+            data = newer
+        elif can_id == frames.DRIVE_COMMAND_ID:
+            side.drive_command(newer)
+        elif can_id not in frames.FRAMES:
+            stats.unknown_frames += 1
+
+
+def _wait_for(io: FrameIO, can_id, timeout, stop, what):
     deadline = time.perf_counter() + timeout
     while time.perf_counter() < deadline:
         if stop is not None and stop.is_set():
             return
-        msg = bus.recv(0.05)
-        if msg is not None and msg.arbitration_id == can_id:
+        frame = io.recv(0.05)
+        if frame is not None and frame[0] == can_id:
             return
     raise NodeError(f"{what} within {timeout:g} s")
 

@@ -2,10 +2,11 @@
 
 The host (a PLC, a supervisor PC) sends DriveCommand(m) for millisecond m, `LEAD` ms
 ahead: DriveCommand(0 .. LEAD-1) at the start, DriveCommand(m + LEAD) when it sees
-PlantSample(10 m). The firmware keeps the commands it has received and latches
+PlantSample(10 m) (in-process) or DriveStatus(m) (the host of `hil run`, which listens to
+the 1 kHz frames only; see hil.nodes.recorder). The firmware keeps the commands it has received and latches
 DriveCommand(m) at tick 10 m; in lock-step it waits for it before running tick 10 m,
-which makes the exchange deterministic, and the lead keeps the host (which drains the
-bus in batches, off the critical path) from stalling the lock-step.
+which makes the exchange deterministic, and the lead keeps the host off the critical path
+of the lock-step.
 """
 from __future__ import annotations
 

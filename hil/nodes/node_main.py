@@ -3,8 +3,9 @@
 Each builds its side from the scenario, compiles (a warm-up tick on throwaway state, so
 numba compiles before the first real frame, not during it), opens the bus, says `ready`
 when asked, runs its loop and leaves its recordings in the parts directory: per-tick rows
-(streamed, see hil.nodes.sink), `ROLE.stats.json`, and for the firmware its ISR timing
-record `firmware.timing.npy`.
+(streamed, see hil.nodes.sink), the frames it sent (`ROLE.frames`, see
+hil.nodes.bus_nodes.SentFrames: `hil run`'s trace is merged from them), `ROLE.stats.json`,
+and for the firmware its ISR timing record `firmware.timing.npy`.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import numpy as np
 from hil.bus.transport import open_bus
 from hil.drives import firmware_for
 from hil.faults import FaultPlan
-from hil.nodes.bus_nodes import firmware_loop, plant_loop
+from hil.nodes.bus_nodes import SentFrames, firmware_loop, plant_loop
 from hil.nodes.firmware_side import FirmwareSide
 from hil.nodes.inprocess import board_config
 from hil.nodes.plant_side import PlantSide
@@ -56,13 +57,15 @@ def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = F
     side = PlantSide(scenario)
     parts = Path(parts)
     sink = RowSink(parts, "plant", side.signal_names)
+    sent = SentFrames(parts, "plant")
     bus, _ = open_bus(bus_spec)
     try:
         _ready(ready_line, on_ready)
         stats = plant_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout,
-                           start_on_command=start_on_command, stop=stop)
+                           start_on_command=start_on_command, stop=stop, sent=sent)
     finally:
         sink.close()
+        sent.close()
         bus.shutdown()
         facts = {"gate_crc_errors": side.bad_gate_crc, "stale_gates": side.stale_gates,
                  "duplicate_gates": side.duplicate_gates, "faults": side.plan.record()}
@@ -77,6 +80,7 @@ def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool 
     side = _firmware_side(scenario)
     parts = Path(parts)
     sink = RowSink(parts, "firmware", side.firmware.probe_names)
+    sent = SentFrames(parts, "firmware")
     policy = None  # real time: what overruns do to the run (hil.timing.OverrunPolicy)
     if realtime:
         timing_cfg = scenario.section("timing")
@@ -85,9 +89,10 @@ def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool 
     try:
         _ready(ready_line, on_ready)
         stats = firmware_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout, stop=stop,
-                              after_tick=policy)
+                              after_tick=policy, sent=sent)
     finally:
         sink.close()
+        sent.close()
         bus.shutdown()
         np.save(parts / "firmware.timing.npy", side.timing)
         facts = {"overrun_policy": policy.as_dict()} if policy else {}

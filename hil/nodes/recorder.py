@@ -1,56 +1,90 @@
-"""The host node of `hil run`: it sends DriveCommand, records every frame, watches the run.
+"""The host node of `hil run`: it sends DriveCommand, watches the run, and makes the trace.
 
 The host sends DriveCommand(0 .. LEAD-1) to start and DriveCommand(m + LEAD) on seeing
-PlantSample(10 m) (see hil.nodes.host), and records every frame of the bus, its own included, into
-`trace.log`/`trace.blf` in the canonical lock-step order of each tick (DriveCommand,
-PlantSample, GateCommand, DriveStatus): frames of different senders may reach it in
-either order, the tick numbers put them back, so the trace of a lock-step run is
-byte-identical from run to run and to the in-process runner's. It drains the bus in
-batches and sleeps in between: the commands' lead lets it stay off the critical path.
+PlantSample(10 m) (see hil.nodes.host). The trace (`trace.log`/`trace.blf`) holds every
+frame of the run in the canonical lock-step order of each tick (DriveCommand,
+PlantSample, GateCommand, DriveStatus), so the trace of a lock-step run is byte-identical
+from run to run and to the in-process runner's. Two ways to make it:
+
+- `record="bus"`: the host records every frame it receives, its own included (for nodes
+  that keep no log of their own, e.g. standalone ones on another machine's bus);
+- `record="own"` (what `hil run` does): the nodes log the frames they send into the parts
+  directory (hil.nodes.bus_nodes.SentFrames) and the host records only its own
+  DriveCommands; `merge_trace` puts the three logs together at the end. Each (tick, kind
+  of frame) has one sender and every sender's log is in sending order, which is the order
+  any receiver sees its frames in: the merge is the trace the host would have recorded.
+
+Either way the host is off the critical path and mostly off the CPU: it drains the bus in
+batches with raw receives (no can.Message), sleeps in between, and, recording its own
+frames only, does a few integer operations per frame.
 """
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Callable
 
 import can
+import numpy as np
 
 from hil.errors import NodeError
-from hil.nodes.bus_nodes import _message
-from hil.faults import MAX_DELAY_TICKS
+from hil.faults import MAX_DELAY_TICKS, FrameFaults
+from hil.nodes.bus_nodes import SENT_DTYPE, FrameIO, read_sent_frames
 from hil.nodes.firmware_side import SLOW_DIVISOR
-from hil.nodes.inprocess import HostSender, status_tick
 from hil.nodes.host import HostSide
+from hil.nodes.inprocess import HostSender, status_tick
 from hil.nodes.result import RANK as _RANK
 from hil.wire import frames
 
-IDLE_SLEEP = 200e-6  # [s] between batches when the bus is empty
+# [s] between batches when the bus is empty: the queue of a Unix datagram socket holds
+# net.unix.max_dgram_qlen (often 10) frames, about 5 ticks; a longer nap would make the
+# nodes' sends block on the host's full queue
+IDLE_SLEEP = 100e-6
+IDLE_SLEEP_SLOW = 300e-6  # [s] the same, hearing the 1 kHz frames only (11 frames: 3 ms at 3x)
 FLUSH_LAG = 2 * MAX_DELAY_TICKS  # [ticks] kept open behind the newest GateCommand
+RECORD_MODES = ("bus", "own")
+PACE_MODES = ("sample", "status")
 
 
 class HostStats:
     def __init__(self):
         self.frames = {name: 0 for name in ("DriveCommand", "PlantSample", "GateCommand", "DriveStatus")}
         self.unknown_frames = 0
-        self.last_tick = -1      # the last tick whose GateCommand was seen
+        self.last_tick = -1      # the last tick whose GateCommand (or PlantSample, own) was seen
         self.wall_time = 0.0     # [s]
         self.first_tick_wall = None  # [s] from the host's start to the first PlantSample
 
 
 def host_loop(bus: can.BusABC, host: HostSide, ticks: int, trace, *,
               watch: Callable[[], None], progress: Callable[[int, float], None] | None = None,
-              timeout: float = 10.0, plan=None) -> HostStats:
-    """Drive and record a run of `ticks` ticks. `watch()` raises NodeError if a node died.
+              timeout: float = 10.0, plan=None, record: str = "bus", pace: str = "sample",
+              finished: Callable[[], bool] | None = None) -> HostStats:
+    """Drive (and record) a run of `ticks` ticks. `watch()` raises NodeError if a node died.
 
-    `trace` has `record(tick, can_id, data)`. On any exit, the frames received so far are
-    written in canonical order."""
+    `trace` has `record(tick, can_id, data)`: it gets every frame received
+    (`record="bus"`) or only the host's own DriveCommands (`record="own"`), in canonical
+    order; on any exit, the frames received so far are written. `pace`: what the host
+    answers with DriveCommand(m + LEAD): PlantSample(10 m) ("sample"), or DriveStatus(m)
+    ("status": the 1 kHz frames only, for a host that filters the 10 kHz ones out; it
+    needs every 1 kHz tick to run, i.e. no PlantSample or DriveStatus faults, see
+    `pace_for`). The loop ends when `finished()` is true, else on the last tick's
+    GateCommand (PlantSample with "own", DriveStatus of the last 1 kHz tick with "status")."""
+    if record not in RECORD_MODES:
+        raise ValueError(f"host_loop: record must be one of {', '.join(RECORD_MODES)}, got {record!r}")
+    if pace not in PACE_MODES:
+        raise ValueError(f"host_loop: pace must be one of {', '.join(PACE_MODES)}, got {pace!r}")
+    everything = record == "bus"
+    by_status = pace == "status" and not everything
     stats = HostStats()
+    io = FrameIO(bus)
+    recv = io.recv
     names = {i: frames.FRAMES[i][0] for i in _RANK}
     pending: dict[int, list] = {}
-    status_count = 0
     wall0 = time.perf_counter()
     last_frame = wall0
     next_watch = wall0
+    sample_id, gate_id = frames.PLANT_SAMPLE_ID, frames.GATE_COMMAND_ID
+    status_id, command_id = frames.DRIVE_STATUS_ID, frames.DRIVE_COMMAND_ID
 
     def keep(tick, can_id, data):
         pending.setdefault(tick, []).append((_RANK[can_id], can_id, bytes(data)))
@@ -63,53 +97,111 @@ def host_loop(bus: can.BusABC, host: HostSide, ticks: int, trace, *,
 
     sender = HostSender(host, ticks, plan)
     gate_max = -1  # the newest GateCommand tick seen (places DriveStatus, see status_tick)
+    statuses = 0   # DriveStatus frames seen: DriveStatus(m) is the (m+1)-th (pace "status")
+    last_tick = ticks - 1
+    if by_status:
+        last_tick = (ticks - 1) // SLOW_DIVISOR * SLOW_DIVISOR
+
+    def done() -> bool:
+        return finished() if finished is not None else stats.last_tick >= last_tick
 
     def send_commands(commands):
         for m, command in commands:
-            bus.send(_message(frames.DRIVE_COMMAND_ID, command))
-            keep(m * SLOW_DIVISOR, frames.DRIVE_COMMAND_ID, command)
+            io.send(command_id, command)
+            keep(m * SLOW_DIVISOR, command_id, command)
 
+    nap = IDLE_SLEEP_SLOW if by_status else IDLE_SLEEP
     try:
         send_commands(sender.start())
-        while stats.last_tick < ticks - 1:
-            msg = bus.recv(0.0)
-            if msg is None:
-                time.sleep(IDLE_SLEEP)
+        while not done():
             now = time.perf_counter()
             if now >= next_watch:
                 watch()
                 next_watch = now + 0.1
                 if progress is not None:
                     progress(stats.last_tick + 1, now - wall0)
-            if msg is None:
+            frame = recv(0.0)
+            if frame is None:
                 if now - last_frame > timeout:
                     raise NodeError(f"host: no frame on the bus for {timeout:g} s "
                                     f"(last complete tick {stats.last_tick})")
+                time.sleep(nap)
                 continue
-            last_frame = now
-            can_id = msg.arbitration_id
-            if can_id not in _RANK or len(msg.data) < 4:
-                stats.unknown_frames += 1
-                continue
-            if can_id == frames.PLANT_SAMPLE_ID:
-                k = int.from_bytes(msg.data[0:4], "little")
-                if stats.first_tick_wall is None:
-                    stats.first_tick_wall = now - wall0
-                keep(k, can_id, msg.data)
-                send_commands(sender.seen(k))
-            elif can_id == frames.GATE_COMMAND_ID:
-                k = int.from_bytes(msg.data[0:4], "little")
-                keep(k, can_id, msg.data)
-                gate_max = max(gate_max, k)
-                stats.last_tick = gate_max
-                send_commands(sender.seen(k))
-                flush(gate_max - FLUSH_LAG)  # late (delayed) frames still find their tick
-            elif can_id == frames.DRIVE_STATUS_ID:
-                keep(status_tick(gate_max), can_id, msg.data)
-                status_count += 1
-            else:  # a DriveCommand of another host
-                stats.unknown_frames += 1
+            while frame is not None:  # the batch: everything queued
+                can_id, data = frame
+                if can_id == sample_id and len(data) >= 4:
+                    k = int.from_bytes(data[0:4], "little")
+                    if stats.first_tick_wall is None:
+                        stats.first_tick_wall = time.perf_counter() - wall0
+                    if everything:
+                        keep(k, can_id, data)
+                    else:
+                        stats.last_tick = max(stats.last_tick, k)
+                    send_commands(sender.seen(k))
+                elif can_id == gate_id and len(data) >= 4:
+                    k = int.from_bytes(data[0:4], "little")
+                    gate_max = max(gate_max, k)
+                    if everything:
+                        keep(k, can_id, data)
+                        stats.last_tick = gate_max
+                        flush(gate_max - FLUSH_LAG)  # late (delayed) frames still find their tick
+                    send_commands(sender.seen(k))
+                elif can_id == status_id and len(data) >= 4:
+                    if everything:
+                        keep(status_tick(gate_max), can_id, data)
+                    if by_status:
+                        k = statuses * SLOW_DIVISOR
+                        statuses += 1
+                        if stats.first_tick_wall is None:
+                            stats.first_tick_wall = time.perf_counter() - wall0
+                        stats.last_tick = max(stats.last_tick, k)
+                        send_commands(sender.seen(k))
+                else:  # a DriveCommand of another host, a frame not of this run
+                    stats.unknown_frames += 1
+                frame = recv(0.0)
+            last_frame = time.perf_counter()
     finally:
         flush(1 << 62)
         stats.wall_time = time.perf_counter() - wall0
     return stats
+
+
+def pace_for(plan) -> str:
+    """The host's pacing for a run with fault plan `plan` (see host_loop): "status" unless
+    a fault on PlantSample or DriveStatus frames can take a 1 kHz DriveStatus away."""
+    for frame in ("PlantSample", "DriveStatus"):
+        if FrameFaults(plan, frame).idx:
+            return "sample"
+    return "status"
+
+
+def host_filters(pace: str) -> list[dict]:
+    """The python-can filters of a host that records its own frames only: the frames it
+    paces on (the local bus applies them at the senders: the rest never reach it)."""
+    ids = [frames.DRIVE_STATUS_ID] + ([frames.PLANT_SAMPLE_ID] if pace == "sample" else [])
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
+
+
+def merge_trace(parts, host_frames: list, trace, roles=("plant", "firmware")) -> dict:
+    """Write the run's trace from the nodes' logs (`ROLE.frames` in `parts`) and the
+    host's own frames [(tick, can_id, bytes)], in canonical order: by tick, then RANK,
+    then sending order. Returns the frame count per frame name (the unknown left out)."""
+    logs = [read_sent_frames(Path(parts), role) for role in roles]
+    n_host = len(host_frames)
+    host = np.zeros(n_host, dtype=SENT_DTYPE)
+    for i, (tick, can_id, data) in enumerate(host_frames):
+        host[i]["tick"], host[i]["can_id"], host[i]["length"] = tick, can_id, len(data)
+        host[i]["data"][:len(data)] = np.frombuffer(bytes(data), dtype=np.uint8)
+    every = np.concatenate([host] + logs)
+    rank = np.full(len(every), len(_RANK), dtype=np.int64)
+    for can_id, r in _RANK.items():
+        rank[every["can_id"] == can_id] = r
+    known = rank < len(_RANK)
+    every, rank = every[known], rank[known]
+    order = np.lexsort((np.arange(len(every)), rank, every["tick"]))  # stable within (tick, rank)
+    for rec in every[order]:
+        trace.record(int(rec["tick"]), int(rec["can_id"]), rec["data"][:rec["length"]])
+    counts = {name: 0 for name in ("DriveCommand", "PlantSample", "GateCommand", "DriveStatus")}
+    for can_id, r in _RANK.items():
+        counts[frames.FRAMES[can_id][0]] = int(np.count_nonzero(every["can_id"] == can_id))
+    return counts
