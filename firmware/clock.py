@@ -4,9 +4,11 @@ ISR timing is measured inside compiled code (the tick loops), where `time.perf_c
 is not available. `monotonic_ns()` is an LLVM intrinsic with two sources, chosen once per
 process at import (`clock_source()` says which):
 
-- "tsc": the CPU's time-stamp counter (`llvm.readcyclecounter`, i.e. rdtsc, about 7-10 ns)
-  scaled to nanoseconds with a factor calibrated at import against CLOCK_MONOTONIC
-  (about 5 ms, the best-bracketed of several pairs). Used on x86-64 Linux when the CPU
+- "tsc": the CPU's time-stamp counter (`llvm.readcyclecounter`, i.e. rdtsc, not
+  serialising: a read may move by a few instructions) scaled to nanoseconds with a factor
+  calibrated at import against CLOCK_MONOTONIC (about 5 ms, the best-bracketed of several
+  pairs). 12.5 ns a read here (min 8 ns), against 20 ns for clock_gettime; `hil bench`
+  prints it. Used on x86-64 Linux when the CPU
   declares an invariant TSC (`constant_tsc` and `nonstop_tsc`: the same rate on every
   core and in every power state, which is also what makes Linux use it as its clock).
 - "clock_gettime": libc's `clock_gettime(CLOCK_MONOTONIC)` (a vDSO call, about 20 ns),
