@@ -3,7 +3,7 @@
 Sits at the top of the harness, next to `hil.run`: it runs the compiled batch loop
 (`hil.nodes.batch`), `hil run` itself in subprocesses (lock-step and real time over the
 local bus, over SocketCAN where the kernel has it; warm and cold numba caches), and a
-profiled copy of the two bus node loops, and gathers in one dict (`run_bench`):
+`hil run` whose node loops profile their own stages, and gathers in one dict (`run_bench`):
 
     isr            per-ISR cost per call [ns], per firmware (from the firmware's own timing)
     clock          the clock those timings read (firmware.clock: tsc or clock_gettime) and
@@ -18,7 +18,8 @@ profiled copy of the two bus node loops, and gathers in one dict (`run_bench`):
     first_tick     `hil run` start -> first tick [s], warm and cold numba cache
     memory         peak resident memory [MB] of the host and of the largest node, short
                    and long run (growth with run length)
-    breakdown      per tick of a bus run [us]: receive, decode, ISR, encode, send, plant, waiting
+    breakdown      per tick of a bus run [us], per node: receive, decode, ISR, encode, send,
+                   plant, record, waiting (hil.nodes.bus_nodes.StageProfile), other, total
     checks         every target: value, limit, met
 
 `format_table(results)` prints it for people; `hil bench --json` prints the dict. The
@@ -27,7 +28,6 @@ closing note (`closing_note`) says, for each missed target, where the time goes.
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
 import statistics
 import subprocess
@@ -279,199 +279,52 @@ def _signal_bytes(name: str, duration: float) -> int:
 
 
 # ---------------------------------------------------------------------------------------
-# the per-tick breakdown of a bus run (profiled copies of hil.nodes.bus_nodes' loops)
+# the per-tick breakdown of a bus run: `hil run`'s own node loops, profiled by themselves
+# (hil.nodes.bus_nodes.StageProfile; each node writes PARTS/ROLE.profile.json)
 
-BREAKDOWN_STAGES = ("receive", "decode", "isr", "encode", "send", "plant", "waiting")
-
-
-def _profiled_node(role: str, name: str, overrides, bus_spec: str, ticks: int, ready, results):
-    """A node process: the loop of hil.nodes.bus_nodes with perf_counter accumulators.
-
-    Same frames and order as the real loops. "waiting": time in recv() calls that found no
-    frame queued at once (the peer still working, or the wake-up); "receive": the recv()
-    calls that did; "decode": the side's own frame work (unpack, latch, and on the
-    firmware node `FirmwareSide.plant_sample` minus the ISRs: unpack, command latch, pack
-    of the GateCommand bytes); "isr": the ISRs (the firmware's own timing record);
-    "encode": can.Message construction; "send": bus.send; "plant": sample + integrate."""
-    from firmware.scheduler import T_SUM
-    from hil.bus.transport import open_bus
-    from hil.nodes.bus_nodes import _message
-    from hil.nodes.node_main import _firmware_side, warm_up
-    from hil.nodes.plant_side import BAD_CRC, LATCHED, PlantSide
-    from hil.scenario import load_scenario
-    from hil.wire import frames
-
-    clock = time.perf_counter
-    acc = dict.fromkeys(BREAKDOWN_STAGES, 0.0)
-    scenario = load_scenario(name, overrides)
-    warm_up(scenario)
-    bus, _ = open_bus(bus_spec)
-
-    def recv(timeout):
-        t0 = clock()
-        msg = bus.recv(0.0)
-        if msg is not None:
-            acc["receive"] += clock() - t0
-            return msg
-        msg = bus.recv(timeout)
-        acc["waiting"] += clock() - t0
-        return msg
-
-    try:
-        if role == "plant":
-            side = PlantSide(scenario)
-            ready.set()
-            while True:  # start on the host's first DriveCommand
-                msg = bus.recv(10.0)
-                if msg is None or msg.arbitration_id == frames.DRIVE_COMMAND_ID:
-                    break
-            wall0 = clock()
-            for _ in range(ticks):
-                t0 = clock()
-                data = side.sample()
-                t1 = clock()
-                message = _message(frames.PLANT_SAMPLE_ID, data)
-                t2 = clock()
-                bus.send(message)
-                t3 = clock()
-                side.advance()
-                t4 = clock()
-                acc["plant"] += (t1 - t0) + (t4 - t3)
-                acc["encode"] += t2 - t1
-                acc["send"] += t3 - t2
-                while True:
-                    msg = recv(10.0)
-                    if msg is None:
-                        raise RuntimeError("plant: no GateCommand within 10 s")
-                    if msg.arbitration_id != frames.GATE_COMMAND_ID:
-                        continue
-                    t0 = clock()
-                    outcome = side.latch(msg.data)
-                    acc["decode"] += clock() - t0
-                    if outcome in (LATCHED, BAD_CRC):
-                        break
-        else:
-            side = _firmware_side(scenario)
-            ready.set()
-            held = None
-            done = 0
-            wall0 = None
-            while done < ticks:
-                msg = recv(10.0)
-                if msg is None:
-                    raise RuntimeError("firmware: no frame within 10 s")
-                if wall0 is None:  # the clock starts with the run, not with the start-up
-                    wall0 = clock()
-                    acc.update(dict.fromkeys(BREAKDOWN_STAGES, 0.0))
-                if msg.arbitration_id == frames.DRIVE_COMMAND_ID:
-                    t0 = clock()
-                    side.drive_command(msg.data)
-                    acc["decode"] += clock() - t0
-                    if held is None:
-                        continue
-                    data, held = held, None
-                elif msg.arbitration_id == frames.PLANT_SAMPLE_ID:
-                    data = msg.data
-                else:
-                    continue
-                t0 = clock()
-                k = int.from_bytes(data[0:4], "little")
-                if not side.command_ready(k):
-                    held = data
-                    acc["decode"] += clock() - t0
-                    continue
-                isr_before = int(side.timing[:, T_SUM].sum())
-                _, sent = side.plant_sample(data)
-                isr = (int(side.timing[:, T_SUM].sum()) - isr_before) * 1e-9  # [s] inside tick
-                t1 = clock()
-                out = [_message(frames.GATE_COMMAND_ID, g)
-                       for g in getattr(side, "out_gates", [side.gate_buf])]
-                statuses = getattr(side, "out_status", [side.status_buf] if sent else [])
-                out += [_message(frames.DRIVE_STATUS_ID, st) for st in statuses]
-                t2 = clock()
-                for message in out:
-                    bus.send(message)
-                t3 = clock()
-                acc["decode"] += (t1 - t0) - isr
-                acc["isr"] += isr
-                acc["encode"] += t2 - t1
-                acc["send"] += t3 - t2
-                done += 1
-        acc["wall"] = clock() - wall0
-        results.put((role, acc))
-    except Exception as exc:  # reported to the bench process, which names it
-        results.put((role, f"{type(exc).__name__}: {exc}"))
-    finally:
-        bus.shutdown()
+# the stages of hil.nodes.bus_nodes.PROFILE_STAGES (tests/test_bench_breakdown.py holds them equal)
+BREAKDOWN_STAGES = ("receive", "decode", "isr", "encode", "send", "plant", "record", "waiting")
 
 
-def bench_breakdown(name: str, duration: float) -> dict:
-    """Per-tick breakdown [us] of a lock-step bus run of `name`, plant and firmware node."""
-    from hil.bus.transport import new_channel_name, open_bus
-    from hil.errors import NodeError
-    from hil.nodes.firmware_side import SLOW_DIVISOR
-    from hil.nodes.host import HostSide
-    from hil.nodes.recorder import host_loop
+def bench_breakdown(name: str, duration: float, out_dir=None) -> dict:
+    """Per-tick breakdown [us] of a lock-step `hil run` of `name` over the local bus, per
+    node: its loop's stages (hil.nodes.bus_nodes.StageProfile), "other" (what they leave
+    of the loop's wall time: bookkeeping) and "total" (the loop's wall time per tick).
+
+    A normal run_on_bus with RunOptions(profile=True); `out_dir`, if given, keeps its
+    outputs (trace.log, the parts) there, else a temporary directory."""
+    from hil.errors import HilError
+    from hil.run import PARTS, RunOptions, run_on_bus
     from hil.scenario import load_scenario
 
-    overrides = [f"scenario.duration={duration}"]
-    scenario = load_scenario(name, overrides)
-    ticks = scenario.ticks
-    spec = f"local:{new_channel_name('bench')}"
-    ctx = multiprocessing.get_context("spawn")
-    results = ctx.Queue()
-    bus, _ = open_bus(spec, local_options={"busy_poll": 0.0})
-    procs = []
-    try:
-        for role in ("firmware", "plant"):
-            ready = ctx.Event()
-            proc = ctx.Process(target=_profiled_node, daemon=True,
-                               args=(role, name, overrides, spec, ticks, ready, results))
-            proc.start()
-            procs.append(proc)
-            if not ready.wait(120.0):
-                raise RuntimeError(f"profiled {role} node did not start")
-
-        class _NullTrace:
-            def record(self, tick, can_id, data):
-                pass
-
-        got = {}
-
-        def watch():  # a node that failed ends the run at once, naming its error
-            while not results.empty():
-                role, acc = results.get()
-                if isinstance(acc, str):
-                    raise RuntimeError(f"profiled {role} node failed: {acc}")
-                got[role] = acc
-            for proc in procs:
-                if proc.exitcode not in (None, 0):
-                    raise RuntimeError(f"a profiled node died (exit code {proc.exitcode})")
-
-        host = HostSide(scenario.section("reference"), scenario.duration, SLOW_DIVISOR)
+    scenario = load_scenario(name, [f"scenario.duration={duration}"])
+    with tempfile.TemporaryDirectory(prefix="hil-bench-breakdown-") as tmp:
+        out = Path(out_dir) if out_dir is not None else Path(tmp)
+        options = RunOptions(bus="local", profile=True, plot=False, say=lambda line: None)
         try:
-            host_loop(bus, host, ticks, _NullTrace(), watch=watch, timeout=20.0)
-        except NodeError as exc:
-            raise RuntimeError(f"bus breakdown run: {exc}") from None
-        while len(got) < len(procs):
-            role, acc = results.get(timeout=30.0)
-            got[role] = acc
-    finally:
-        for proc in procs:
-            proc.join(5.0)
-            if proc.is_alive():
-                proc.terminate()
-        bus.shutdown()
-    out = {"scenario": name, "ticks": ticks}
-    for role, acc in got.items():
-        if isinstance(acc, str):
-            raise RuntimeError(f"profiled {role} node failed: {acc}")
-        per_tick = {stage: acc[stage] / ticks * 1e6 for stage in BREAKDOWN_STAGES}
-        per_tick["other"] = acc["wall"] / ticks * 1e6 - sum(per_tick.values())
-        per_tick["total"] = acc["wall"] / ticks * 1e6
-        out[role] = per_tick
-    out["realtime_factor"] = scenario.duration / got["plant"]["wall"]
-    return out
+            result, facts = run_on_bus(scenario, out, options)
+        except HilError as exc:
+            raise RuntimeError(f"bus breakdown run of {name}: {exc}") from None
+        if result.error:
+            raise RuntimeError(f"bus breakdown run of {name}: {result.error}")
+        profiles = {}
+        for role in ("plant", "firmware"):
+            path = out / PARTS / f"{role}.profile.json"
+            if not path.exists():
+                raise RuntimeError(f"bus breakdown run of {name}: the {role} node wrote no {path.name}")
+            profiles[role] = json.loads(path.read_text())
+    ticks = result.ticks
+    res = {"scenario": name, "ticks": ticks}
+    for role, prof in profiles.items():
+        per_tick = {stage: prof["stages"][stage] / ticks * 1e6 for stage in BREAKDOWN_STAGES}
+        total = prof["wall_time"] / ticks * 1e6
+        per_tick["other"] = total - sum(per_tick.values())
+        per_tick["total"] = total
+        res[role] = per_tick
+    res["isr_ns"] = profiles["firmware"]["isr_ns"]  # [ns] all ISRs, as the timing record sums them
+    res["loop_wall_s"] = {role: prof["wall_time"] for role, prof in profiles.items()}
+    res["realtime_factor"] = scenario.duration / profiles["plant"]["wall_time"]
+    return res
 
 
 # ---------------------------------------------------------------------------------------
@@ -619,20 +472,20 @@ def closing_note(res: dict) -> str:
             b = res["breakdown"]
             pl, fw = b["plant"], b["firmware"]
             top = sorted(((v, s) for s, v in pl.items() if s not in ("total",)), reverse=True)[:3]
-            # critical path: plant sample+encode+send, firmware all but waiting, plant receive+decode
-            own = (pl["encode"] + pl["send"] + pl["receive"] + pl["decode"]
-                   + sum(fw[s] for s in ("receive", "decode", "isr", "encode", "send")))
+            # the critical path of a lock-step tick: the plant's work but its wait for the
+            # GateCommand, then the firmware's work but its wait for the PlantSample
+            own = (sum(pl[s] for s in BREAKDOWN_STAGES if s != "waiting")
+                   + sum(fw[s] for s in BREAKDOWN_STAGES if s != "waiting"))
             notes.append(f"{t}: {c['value']:.2f}x; ({b['scenario']} profiled) the plant node spends "
                          f"{pl['total']:.0f} us per tick: "
                          + ", ".join(f"{s} {v:.0f} us" for v, s in top)
-                         + f"; the firmware node {fw['isr']:.1f} us in its ISRs, {fw['encode']:.0f} us "
-                         f"encoding, {fw['send']:.0f} us sending, {fw['waiting']:.0f} us waiting. "
-                         f"The two nodes' own work adds up to {own:.0f} us on the critical path; "
-                         f"the remaining {max(0.0, pl['total'] - own):.0f} us are wake-ups and the "
-                         "third process (the host) competing for 2 cores. What closes the gap: the "
-                         "firmware side's per-tick Python (decode) in one njit call, no can.Message "
-                         "per frame (raw sends of the packed bytes), the host off the cores "
-                         "(it records from the nodes' files instead of the bus).")
+                         + f"; the firmware node {fw['isr']:.1f} us in its ISRs, {fw['decode']:.0f} us "
+                         f"in its frame handling, {fw['send']:.0f} us sending, {fw['waiting']:.0f} us "
+                         f"waiting. The two nodes' own work adds up to {own:.0f} us on the critical "
+                         f"path; the remaining {max(0.0, pl['total'] - own):.0f} us are wake-ups "
+                         "(the datagram's way from one process to the other) and other processes "
+                         "competing for 2 cores. What closes the gap: the firmware side's per-tick "
+                         "Python (decode) in one compiled call, fewer syscalls per frame.")
         elif t.startswith("--realtime"):
             per_tick = res["breakdown"]["plant"]["total"]
             why = (f"the lock-step exchange itself takes {per_tick:.0f} us per tick, more than "

@@ -26,6 +26,7 @@ import numpy as np
 from hil.bus.transport import open_bus, release_bus_spec, resolve_bus_spec
 from hil.errors import NodeError
 from hil.faults import FaultPlan
+from hil.nodes.bus_nodes import SentFrames
 from hil.nodes.firmware_side import SLOW_DIVISOR
 from hil.nodes.host import HostSide
 from hil.nodes.inprocess import assemble_signals, board_config
@@ -47,6 +48,7 @@ class RunOptions:
     say: object = print      # one-line messages to the user
     plot: bool = True
     extra_node_args: list = field(default_factory=list)
+    profile: bool = False    # nodes write their loop's stage profile (PARTS/ROLE.profile.json)
 
 
 class _Node:
@@ -100,13 +102,15 @@ class _Node:
 
 
 def node_command(role: str, scenario, bus_spec: str, parts: Path, ticks: int,
-                 realtime: bool) -> list[str]:
+                 realtime: bool, profile: bool = False) -> list[str]:
     cmd = [sys.executable, "-m", "hil", role, str(scenario.path or scenario.name),
            "--bus", bus_spec, "--parts", str(parts), "--ticks", str(ticks), "--ready-line"]
     for o in scenario.overrides:
         cmd += ["--set", o]
     if realtime:
         cmd.append("--realtime")
+    if profile:
+        cmd.append("--profile")
     return cmd
 
 
@@ -154,7 +158,7 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
     bus = None
     error = None
     stats = None
-    own = _OwnFrames()  # the host's DriveCommands, for the trace
+    own = _OwnFrames(parts, "host")  # the host's DriveCommands, for the trace
     counts = wall = None  # frames per name in the trace; [s] the run's wall time
     wall0 = time.perf_counter()
     try:
@@ -168,9 +172,11 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
             _start_threads(scenario, bus_spec=spec, parts=parts, ticks=ticks, options=options,
                            fw_node=fw_node, plant_node=plant_node)
         else:
-            _start_process(fw_node, node_command("firmware", scenario, spec, parts, ticks, options.realtime))
+            _start_process(fw_node, node_command("firmware", scenario, spec, parts, ticks,
+                                                 options.realtime, options.profile))
             _await_ready(fw_node, READY_TIMEOUT)
-            _start_process(plant_node, node_command("plant", scenario, spec, parts, ticks, options.realtime))
+            _start_process(plant_node, node_command("plant", scenario, spec, parts, ticks,
+                                                    options.realtime, options.profile))
             _await_ready(plant_node, READY_TIMEOUT)
 
         def watch():
@@ -217,20 +223,19 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
     return result, facts
 
 
-class _OwnFrames:
-    """The host's own frames (DriveCommands), as host_loop records them."""
-
-    def __init__(self):
-        self.frames: list = []
+class _OwnFrames(SentFrames):
+    """The host's own frames (DriveCommands), streamed to PARTS/host.frames like the
+    nodes' (host_loop records through `record`): the host's memory stays flat."""
 
     def record(self, tick, can_id, data) -> None:
-        self.frames.append((tick, can_id, bytes(data)))
+        self.add(tick, can_id, data)
 
 
 def _write_trace(out: Path, parts: Path, own: _OwnFrames, ts: float) -> dict:
-    """trace.log / trace.blf from the nodes' frame logs and the host's; frames per name."""
+    """trace.log / trace.blf from the frame logs of the host and the nodes; frames per name."""
+    own.close()
     with TraceWriter(out, ts=ts) as trace:
-        return merge_trace(parts, own.frames, trace)
+        return merge_trace(parts, trace)
 
 
 def _join(node: _Node, timeout: float) -> None:
@@ -254,7 +259,7 @@ def _start_threads(scenario, *, bus_spec, parts, ticks, options, fw_node, plant_
         def target(node=node, fn=fn, ready=ready):
             try:
                 fn(scenario, bus_spec, parts, ticks, realtime=options.realtime,
-                   timeout=options.timeout, on_ready=ready.set)
+                   timeout=options.timeout, on_ready=ready.set, profile=options.profile)
             except Exception as exc:  # reported through _Node.died
                 node.error = f"{type(exc).__name__}: {exc}"
                 ready.set()

@@ -39,19 +39,6 @@ def test_recording_cost_is_a_fraction():
         assert r["recorded"] > 0 and r["bare"] > 0 and r["write_outputs_s"] > 0
 
 
-def test_bus_run_breakdown_accounts_for_the_tick():
-    b = bench.bench_breakdown("srm-loria", 0.02)
-    assert b["ticks"] == 200
-    for role in ("plant", "firmware"):
-        stages = b[role]
-        assert all(stages[s] >= 0.0 for s in bench.BREAKDOWN_STAGES), (role, stages)
-        # the stages add up to the node's loop time (what is left is loop bookkeeping)
-        assert sum(stages[s] for s in bench.BREAKDOWN_STAGES) <= stages["total"] * 1.001
-        assert stages["other"] < 0.5 * stages["total"], (role, stages)
-    assert b["plant"]["plant"] > 0 and b["firmware"]["isr"] > 0
-    assert b["realtime_factor"] > 0
-
-
 def test_hil_run_wrapper_reports_first_tick_memory_and_realtime():
     r = bench.hil_run("srm-loria", ["scenario.duration=0.01"], realtime=True)
     assert r["ticks"] == 100

@@ -101,7 +101,10 @@ def test_a_filtering_node_leaves_no_file_behind(channel, tmp_path):
     assert not os.path.exists(directory)  # the last node removed the channel, filters too
 
 
-def test_merged_node_logs_are_the_in_process_trace(tmp_path):
+@pytest.mark.parametrize("window", [None, 7])  # 7 ticks: the streamed merge crosses windows
+def test_merged_node_logs_are_the_in_process_trace(tmp_path, monkeypatch, window):
+    if window is not None:
+        monkeypatch.setattr("hil.nodes.recorder.MERGE_WINDOW", window)
     scenario = load_scenario("srm-loria", ["scenario.duration=0.01"])
     reference = run(scenario).frames
     # split the frames by sender, in a random interleaving that keeps each sender's order
@@ -110,14 +113,12 @@ def test_merged_node_logs_are_the_in_process_trace(tmp_path):
                  frames.DRIVE_STATUS_ID: "firmware", frames.DRIVE_COMMAND_ID: "host"}
     for tick, can_id, data in reference.rows():
         by_sender[sender_of[can_id]].append((tick, can_id, data))
-    logs = {role: SentFrames(tmp_path, role) for role in ("plant", "firmware")}
+    logs = {role: SentFrames(tmp_path, role) for role in ("host", "plant", "firmware")}
     rng = random.Random(7)
     queues = {role: list(reversed(f)) for role, f in by_sender.items()}
-    host = []
     while any(queues.values()):
         role = rng.choice([r for r, q in queues.items() if q])
-        frame = queues[role].pop()
-        (host.append(frame) if role == "host" else logs[role].add(*frame))
+        logs[role].add(*queues[role].pop())
     for log in logs.values():
         log.close()
 
@@ -128,7 +129,7 @@ def test_merged_node_logs_are_the_in_process_trace(tmp_path):
             self.rows.append((tick, can_id, bytes(data)))
 
     trace = Trace()
-    counts = merge_trace(tmp_path, host, trace)
+    counts = merge_trace(tmp_path, trace)
     assert trace.rows == list(reference.rows())
     assert counts["PlantSample"] == counts["GateCommand"] == scenario.ticks
     assert counts["DriveStatus"] == scenario.ticks // 10

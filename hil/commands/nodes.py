@@ -18,6 +18,8 @@ def add_parser(sub) -> None:
         p.add_argument("--realtime", action="store_true", help="pace ticks to the wall clock")
         p.add_argument("--timeout", type=float, default=10.0, help="seconds of silence before giving up")
         p.add_argument("--ready-line", action="store_true", help=argparse.SUPPRESS)
+        # hil bench's breakdown: the loop's stage profile to PARTS/ROLE.profile.json
+        p.add_argument("--profile", action="store_true", help=argparse.SUPPRESS)
         if role == "plant":
             p.add_argument("--no-wait", action="store_true",
                            help="start at once instead of waiting for the host's first DriveCommand")
@@ -32,7 +34,8 @@ def handle(args) -> int:
     ticks = scenario.ticks if args.ticks is None else args.ticks
     parts = Path(args.parts)
     parts.mkdir(parents=True, exist_ok=True)
-    kw = dict(realtime=args.realtime, timeout=args.timeout, ready_line=args.ready_line)
+    kw = dict(realtime=args.realtime, timeout=args.timeout, ready_line=args.ready_line,
+              profile=args.profile)
     if args.command == "plant":
         plant_node(scenario, args.bus, parts, ticks, start_on_command=not args.no_wait, **kw)
     else:

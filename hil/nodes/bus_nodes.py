@@ -18,6 +18,10 @@ queued only (a drive sees the latest ADC sample) and counts the others (`skipped
 
 Frames go through `FrameIO`: raw bytes (`send_frame` / `recv_frame`) on the local bus,
 which has them, a `can.Message` per frame on any other python-can bus.
+
+Given a `StageProfile` (`profile=`), a loop also accumulates where its time goes (receive,
+decode, ISR, encode, send, plant, record, waiting): `hil bench`'s per-tick breakdown of a
+bus run, measured on these very loops.
 """
 from __future__ import annotations
 
@@ -155,18 +159,154 @@ class NodeStats:
         return dict(vars(self))
 
 
+# ---------------------------------------------------------------------------------------
+# the optional stage profile of a node loop (`hil bench`'s per-tick breakdown of a bus run)
+
+PROFILE_STAGES = ("receive", "decode", "isr", "encode", "send", "plant", "record", "waiting")
+RECEIVE, DECODE, ISR, ENCODE, SEND, PLANT, RECORD, WAITING = range(len(PROFILE_STAGES))
+
+
+class StageProfile:
+    """Where a node loop's wall time goes, stage by stage [s].
+
+    Given to `plant_loop` / `firmware_loop` (`profile=`), it replaces, once before the
+    loop, the callables the loop uses by timed ones (`timed*` below): the loop body is
+    the same code with or without it, and costs nothing more without it. Stages:
+
+    receive  recv() calls that found a frame queued at once
+    waiting  recv() calls that did not (the peer still working, the wake-up), and the
+             real-time plant's sleep to the start of its tick
+    decode   the sides' frame handling: the plant's GateCommand latch; on the firmware
+             DriveCommand latch, next_tick, command_ready and FirmwareSide.plant_sample
+             minus the ISRs (sample unpack, GateCommand/DriveStatus packing, fault plan:
+             one compiled call does both directions)
+    isr      the ISRs, from the firmware's own timing record (firmware.scheduler T_SUM)
+    encode   can.Message construction (0 on the local bus, which takes raw frames)
+    send     the bus's send
+    plant    PlantSide.sample_frames + advance (sensors, PlantSample packing, integration)
+    record   the per-tick row (RowSink) and the sent-frame log (SentFrames)
+
+    The wall time runs from `begin` (the plant: the host's first DriveCommand; the
+    firmware: its first frame, not its wait for the run to start) to `end`; what the
+    stages leave of it is loop bookkeeping (and the timers' own cost)."""
+
+    def __init__(self):
+        self.seconds = [0.0] * len(PROFILE_STAGES)  # [s] per stage (a list: += is cheapest)
+        self.isr_ns = 0      # [ns] the ISRs, exactly as the timing record sums them
+        self.wall0 = None    # [s] perf_counter at begin
+        self.wall = 0.0      # [s] begin to end
+        self.ticks = 0
+
+    def begin(self, t: float) -> None:
+        self.seconds[:] = [0.0] * len(PROFILE_STAGES)  # in place: the timed callables hold it
+        self.isr_ns = 0
+        self.wall0 = t
+
+    def end(self, t: float, ticks: int) -> None:
+        self.wall = t - self.wall0
+        self.ticks = int(ticks)
+
+    def add(self, stage: int, seconds: float) -> None:
+        self.seconds[stage] += seconds
+
+    def as_dict(self) -> dict:
+        return {"stages": dict(zip(PROFILE_STAGES, self.seconds)), "isr_ns": self.isr_ns,
+                "wall_time": self.wall, "ticks": self.ticks}
+
+    def timed(self, fn, stage: int):
+        """`fn` with its time added to `stage`."""
+        acc, clock = self.seconds, time.perf_counter
+
+        def call(*args):
+            t0 = clock()
+            out = fn(*args)
+            acc[stage] += clock() - t0
+            return out
+        return call
+
+    def timed_recv(self, recv, begin_on_first_frame: bool = False):
+        """`recv(timeout)` split into receive (a frame was queued) and waiting: it tries
+        without waiting first (one non-blocking call), then waits as `recv` would."""
+        acc, clock = self.seconds, time.perf_counter
+        pending = [begin_on_first_frame]
+
+        def call(timeout):
+            t0 = clock()
+            frame = recv(0.0)
+            if frame is not None:
+                acc[RECEIVE] += clock() - t0
+                return frame
+            frame = recv(timeout)
+            t1 = clock()
+            if pending[0] and frame is not None:  # the run starts with its first frame
+                pending[0] = False
+                self.begin(t1)
+                return frame
+            acc[WAITING] += t1 - t0
+            return frame
+        return call
+
+    def timed_send(self, io: FrameIO):
+        """`io.send` split into encode (can.Message construction) and send."""
+        if io.raw:
+            return self.timed(io.send, SEND)
+        acc, clock, bus_send = self.seconds, time.perf_counter, io.bus.send
+
+        def call(can_id, data):
+            t0 = clock()
+            msg = _message(can_id, data)
+            t1 = clock()
+            bus_send(msg)
+            acc[ENCODE] += t1 - t0
+            acc[SEND] += clock() - t1
+        return call
+
+    def timed_plant_sample(self, side: FirmwareSide):
+        """`side.plant_sample` split into isr (the timing record's growth) and decode."""
+        from firmware.scheduler import T_SUM
+
+        acc, clock, run = self.seconds, time.perf_counter, side.plant_sample
+        isr_sum = side.timing[:, T_SUM]  # [ns] per ISR, a view the firmware adds to
+
+        def call(data):
+            t0 = clock()
+            before = int(isr_sum.sum())
+            out = run(data)
+            isr = int(isr_sum.sum()) - before  # [ns]
+            dt = clock() - t0
+            self.isr_ns += isr
+            acc[ISR] += isr * 1e-9
+            acc[DECODE] += dt - isr * 1e-9
+            return out
+        return call
+
+
 def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
                realtime: bool = False, start_on_command: bool = True, timeout: float = 10.0,
-               stop: threading.Event | None = None, sent: SentFrames | None = None) -> NodeStats:
-    """Run the plant for `ticks` ticks on `bus`. Raises NodeError on a silent firmware."""
+               stop: threading.Event | None = None, sent: SentFrames | None = None,
+               profile: StageProfile | None = None) -> NodeStats:
+    """Run the plant for `ticks` ticks on `bus`. Raises NodeError on a silent firmware.
+
+    `profile`, if given, accumulates where the loop's time goes (see StageProfile)."""
     stats = NodeStats()
     io = FrameIO(bus)
     send, recv = io.send, io.recv
+    sample_frames, advance, latch = side.sample_frames, side.advance, side.latch
+    sink_add, sent_add, sleep_until = sink.add, None if sent is None else sent.add, _sleep_until
+    if profile is not None:  # the same loop, through timed callables
+        send, recv = profile.timed_send(io), profile.timed_recv(recv)
+        sample_frames, advance = profile.timed(sample_frames, PLANT), profile.timed(advance, PLANT)
+        latch, sink_add = profile.timed(latch, DECODE), profile.timed(sink_add, RECORD)
+        sleep_until = profile.timed(sleep_until, WAITING)
+        if sent_add is not None:
+            sent_add = profile.timed(sent_add, RECORD)
     clock = time.perf_counter
     sample_id, gate_id = frames.PLANT_SAMPLE_ID, frames.GATE_COMMAND_ID
     if start_on_command:
         _wait_for(io, frames.DRIVE_COMMAND_ID, timeout, stop, "plant: no DriveCommand from the host")
     wall0 = clock()
+    if profile is not None:
+        profile.begin(wall0)
     ts = side.plant.tick
     start = wall0  # [s] wall time at which the current tick starts (real time)
     for k in range(ticks):
@@ -180,12 +320,12 @@ def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
                 stats.slip_s += late
                 start += late
             else:
-                _sleep_until(start)
-        for data in side.sample_frames():  # after the plan's PlantSample faults
+                sleep_until(start)
+        for data in sample_frames():  # after the plan's PlantSample faults
             send(sample_id, data)
-            if sent is not None:
-                sent.add(_tick_of(data), sample_id, data)
-        sink.add(side.advance())
+            if sent_add is not None:
+                sent_add(_tick_of(data), sample_id, data)
+        sink_add(advance())
         # the GateCommands that will answer (0 when the sample was dropped, or the
         # firmware's answer is: the lock-step does not wait for what cannot come)
         expected = side.expected_gates
@@ -203,12 +343,15 @@ def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
             can_id, data = frame
             if can_id != gate_id:
                 continue
-            outcome = side.latch(data)
+            outcome = latch(data)
             if realtime and outcome != LATCHED and _tick_of(data) != k:
                 continue  # a late answer to an earlier tick: not this tick's
             expected -= 1
         stats.ticks = k + 1
-    stats.wall_time = clock() - wall0
+    wall1 = clock()
+    stats.wall_time = wall1 - wall0
+    if profile is not None:
+        profile.end(wall1, stats.ticks)
     sink.close()
     if sent is not None:
         sent.close()
@@ -218,7 +361,8 @@ def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
 def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink, *,
                   realtime: bool = False, timeout: float = 10.0,
                   stop: threading.Event | None = None, after_tick=None,
-                  sent: SentFrames | None = None, newest_only: bool = False) -> NodeStats:
+                  sent: SentFrames | None = None, newest_only: bool = False,
+                  profile: StageProfile | None = None) -> NodeStats:
     """Answer PlantSamples with GateCommands until tick `ticks - 1` (0: for ever).
 
     `newest_only` (real time): of the PlantSamples queued, run the newest only, as a drive
@@ -227,10 +371,24 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
     timing then covers every tick).
 
     `after_tick(k, side)`, if given, is called after every tick (the real-time overrun
-    policy of hil.timing uses it; it may raise NodeError to stop the run)."""
+    policy of hil.timing uses it; it may raise NodeError to stop the run).
+
+    `profile`, if given, accumulates where the loop's time goes from the first frame on
+    (see StageProfile)."""
     stats = NodeStats()
     io = FrameIO(bus)
     send, recv = io.send, io.recv
+    drive_command, next_tick = side.drive_command, side.next_tick
+    command_ready, plant_sample = side.command_ready, side.plant_sample
+    sink_add, sent_add = sink.add, None if sent is None else sent.add
+    if profile is not None:  # the same loop, through timed callables
+        send, recv = profile.timed_send(io), profile.timed_recv(recv, begin_on_first_frame=True)
+        drive_command, next_tick = profile.timed(drive_command, DECODE), profile.timed(next_tick, DECODE)
+        command_ready = profile.timed(command_ready, DECODE)
+        plant_sample = profile.timed_plant_sample(side)
+        sink_add = profile.timed(sink_add, RECORD)
+        if sent_add is not None:
+            sent_add = profile.timed(sent_add, RECORD)
     clock = time.perf_counter
     sample_id, command_id = frames.PLANT_SAMPLE_ID, frames.DRIVE_COMMAND_ID
     gate_id, status_id = frames.GATE_COMMAND_ID, frames.DRIVE_STATUS_ID
@@ -241,6 +399,8 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
     gate_max = -1  # the newest GateCommand tick sent (files DriveStatus in the trace)
     wall0 = clock()
     last_frame = wall0
+    if profile is not None:
+        profile.begin(wall0)  # again at the first frame
     while True:  # until the last tick ran (ticks > 0), or for ever
         if stop is not None and stop.is_set():
             break
@@ -253,7 +413,7 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
         last_frame = clock()
         can_id, data = frame
         if can_id == command_id:
-            side.drive_command(data)
+            drive_command(data)
             if held is None:
                 continue
             data, held = held, None
@@ -263,34 +423,37 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
             continue
         elif realtime and newest_only:  # the newest sample queued: the older ones are superseded
             data = _newest_sample(recv, side, data, stats)
-        k = side.next_tick(data)  # the tick this frame would run (-1: none)
+        k = next_tick(data)  # the tick this frame would run (-1: none)
         if k < 0:
-            side.plant_sample(data)  # counts it (stale or short), runs nothing
+            plant_sample(data)  # counts it (stale or short), runs nothing
             continue
-        if not realtime and not side.command_ready(k):
+        if not realtime and not command_ready(k):
             held = data
             continue
         while rows < k:  # ticks without a PlantSample: the probe holds, as in-process
-            sink.add(side.probe[:width])
+            sink_add(side.probe[:width])
             rows += 1
-        k, status_sent = side.plant_sample(data)
+        k, status_sent = plant_sample(data)
         for gate in side.out_gates:  # after the plan's GateCommand faults
             send(gate_id, gate)
-            if sent is not None:
+            if sent_add is not None:
                 gate_max = max(gate_max, _tick_of(gate))
-                sent.add(_tick_of(gate), gate_id, gate)
+                sent_add(_tick_of(gate), gate_id, gate)
         for status in side.out_status:
             send(status_id, status)
-            if sent is not None:
-                sent.add(max(gate_max, 0) // SLOW_DIVISOR * SLOW_DIVISOR, status_id, status)
-        sink.add(side.probe[:width])
+            if sent_add is not None:
+                sent_add(max(gate_max, 0) // SLOW_DIVISOR * SLOW_DIVISOR, status_id, status)
+        sink_add(side.probe[:width])
         rows += 1
         stats.ticks += 1
         if after_tick is not None:
             after_tick(k, side)
         if ticks > 0 and k >= ticks - 1:
             break  # the last tick (never faulted) ends the run
-    stats.wall_time = clock() - wall0
+    wall1 = clock()
+    stats.wall_time = wall1 - wall0
+    if profile is not None:
+        profile.end(wall1, stats.ticks)
     sink.close()
     if sent is not None:
         sent.close()

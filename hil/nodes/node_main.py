@@ -5,7 +5,9 @@ numba compiles before the first real frame, not during it), opens the bus, says 
 when asked, runs its loop and leaves its recordings in the parts directory: per-tick rows
 (streamed, see hil.nodes.sink), the frames it sent (`ROLE.frames`, see
 hil.nodes.bus_nodes.SentFrames: `hil run`'s trace is merged from them), `ROLE.stats.json`,
-and for the firmware its ISR timing record `firmware.timing.npy`.
+for the firmware its ISR timing record `firmware.timing.npy`, and, when asked
+(`profile=True`, `hil bench`'s breakdown), the loop's stage profile `ROLE.profile.json`
+(hil.nodes.bus_nodes.StageProfile).
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ import numpy as np
 from hil.bus.transport import open_bus
 from hil.drives import firmware_for
 from hil.faults import FaultPlan
-from hil.nodes.bus_nodes import SentFrames, firmware_loop, plant_loop
+from hil.nodes.bus_nodes import SentFrames, StageProfile, firmware_loop, plant_loop
 from hil.nodes.firmware_side import FirmwareSide
 from hil.nodes.inprocess import board_config
 from hil.nodes.plant_side import PlantSide
@@ -52,21 +54,24 @@ def _ready(say_ready: bool, on_ready=None) -> None:
 
 def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = False,
                timeout: float = 10.0, ready_line: bool = False, start_on_command: bool = True,
-               stop=None, on_ready=None) -> dict:
+               stop=None, on_ready=None, profile: bool = False) -> dict:
     warm_up(scenario)
     side = PlantSide(scenario)
     parts = Path(parts)
     sink = RowSink(parts, "plant", side.signal_names)
     sent = SentFrames(parts, "plant")
+    stages = StageProfile() if profile else None
     bus, _ = open_bus(bus_spec)
     try:
         _ready(ready_line, on_ready)
         stats = plant_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout,
-                           start_on_command=start_on_command, stop=stop, sent=sent)
+                           start_on_command=start_on_command, stop=stop, sent=sent,
+                           profile=stages)
     finally:
         sink.close()
         sent.close()
         bus.shutdown()
+        _write_profile(parts, "plant", stages)
         facts = {"gate_crc_errors": side.bad_gate_crc, "stale_gates": side.stale_gates,
                  "duplicate_gates": side.duplicate_gates, "faults": side.plan.record()}
         _write_stats(parts, "plant", facts, locals().get("stats"))
@@ -75,12 +80,13 @@ def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = F
 
 def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = False,
                   timeout: float = 10.0, ready_line: bool = False, stop=None,
-                  on_ready=None) -> dict:
+                  on_ready=None, profile: bool = False) -> dict:
     warm_up(scenario)
     side = _firmware_side(scenario)
     parts = Path(parts)
     sink = RowSink(parts, "firmware", side.firmware.probe_names)
     sent = SentFrames(parts, "firmware")
+    stages = StageProfile() if profile else None
     policy = None  # real time: what overruns do to the run (hil.timing.OverrunPolicy)
     if realtime:
         timing_cfg = scenario.section("timing")
@@ -89,16 +95,24 @@ def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool 
     try:
         _ready(ready_line, on_ready)
         stats = firmware_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout, stop=stop,
-                              after_tick=policy, sent=sent)
+                              after_tick=policy, sent=sent, profile=stages)
     finally:
         sink.close()
         sent.close()
         bus.shutdown()
         np.save(parts / "firmware.timing.npy", side.timing)
+        _write_profile(parts, "firmware", stages)
         facts = {"overrun_policy": policy.as_dict()} if policy else {}
         facts.update(side.protection_counters())
         _write_stats(parts, "firmware", facts, locals().get("stats"))
     return {}
+
+
+def _write_profile(parts: Path, role: str, stages) -> None:
+    """ROLE.profile.json: the loop's stage profile (before ROLE.stats.json, which the
+    host takes for the node's last recording)."""
+    if stages is not None:
+        (parts / f"{role}.profile.json").write_text(json.dumps(stages.as_dict()))
 
 
 def _write_stats(parts: Path, role: str, facts: dict, stats) -> None:

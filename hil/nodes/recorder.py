@@ -29,7 +29,7 @@ import numpy as np
 
 from hil.errors import NodeError
 from hil.faults import MAX_DELAY_TICKS, FrameFaults
-from hil.nodes.bus_nodes import SENT_DTYPE, FrameIO, read_sent_frames
+from hil.nodes.bus_nodes import SENT_DTYPE, FrameIO
 from hil.nodes.firmware_side import SLOW_DIVISOR
 from hil.nodes.host import HostSide
 from hil.nodes.inprocess import HostSender, status_tick
@@ -182,26 +182,63 @@ def host_filters(pace: str) -> list[dict]:
     return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
 
 
-def merge_trace(parts, host_frames: list, trace, roles=("plant", "firmware")) -> dict:
-    """Write the run's trace from the nodes' logs (`ROLE.frames` in `parts`) and the
-    host's own frames [(tick, can_id, bytes)], in canonical order: by tick, then RANK,
-    then sending order. Returns the frame count per frame name (the unknown left out)."""
-    logs = [read_sent_frames(Path(parts), role) for role in roles]
-    n_host = len(host_frames)
-    host = np.zeros(n_host, dtype=SENT_DTYPE)
-    for i, (tick, can_id, data) in enumerate(host_frames):
-        host[i]["tick"], host[i]["can_id"], host[i]["length"] = tick, can_id, len(data)
-        host[i]["data"][:len(data)] = np.frombuffer(bytes(data), dtype=np.uint8)
-    every = np.concatenate([host] + logs)
-    rank = np.full(len(every), len(_RANK), dtype=np.int64)
-    for can_id, r in _RANK.items():
-        rank[every["can_id"] == can_id] = r
-    known = rank < len(_RANK)
-    every, rank = every[known], rank[known]
-    order = np.lexsort((np.arange(len(every)), rank, every["tick"]))  # stable within (tick, rank)
-    for rec in every[order]:
-        trace.record(int(rec["tick"]), int(rec["can_id"]), rec["data"][:rec["length"]])
+MERGE_WINDOW = 20_000  # [ticks] merged per step: memory stays flat however long the run
+MERGE_LAG = 2 * MAX_DELAY_TICKS  # [ticks] a log's frame may file under a tick this far
+                                 # before an earlier-logged frame's (delay faults)
+_READ_RECORDS = 65_536  # records read from a log at a time
+
+
+class _LogStream:
+    """One SentFrames log read in tick windows: records below a tick, in file order."""
+
+    def __init__(self, path: Path):
+        self._file = open(path, "rb") if path.exists() else None
+        self._buf = np.zeros(0, dtype=SENT_DTYPE)
+        self._max_tick = -(1 << 62)
+
+    def below(self, tick_end: int) -> np.ndarray:
+        while self._file is not None and self._max_tick < tick_end + MERGE_LAG:
+            raw = self._file.read(_READ_RECORDS * SENT_DTYPE.itemsize)
+            whole = len(raw) // SENT_DTYPE.itemsize  # a torn last record (a killed node) is dropped
+            if whole == 0:
+                self._file.close()
+                self._file = None
+                break
+            chunk = np.frombuffer(raw[:whole * SENT_DTYPE.itemsize], dtype=SENT_DTYPE)
+            self._buf = np.concatenate([self._buf, chunk])
+            self._max_tick = max(self._max_tick, int(chunk["tick"].max()))
+        take = self._buf["tick"] < tick_end
+        out, self._buf = self._buf[take], self._buf[~take]
+        return out
+
+    @property
+    def exhausted(self) -> bool:
+        return self._file is None and len(self._buf) == 0
+
+
+def merge_trace(parts, trace, roles=("host", "plant", "firmware")) -> dict:
+    """Write the run's trace from the frame logs `ROLE.frames` in `parts` (each sender's,
+    the host's own included) in canonical order: by tick, then RANK, then the order of
+    `roles` and of sending. Streams the logs in windows of MERGE_WINDOW ticks, so a long
+    run's merge needs no more memory than a short one's. Returns the frame count per
+    frame name (the frames of IDs not in the wire format are left out)."""
+    streams = [_LogStream(Path(parts) / f"{role}.frames") for role in roles]
     counts = {name: 0 for name in ("DriveCommand", "PlantSample", "GateCommand", "DriveStatus")}
-    for can_id, r in _RANK.items():
-        counts[frames.FRAMES[can_id][0]] = int(np.count_nonzero(every["can_id"] == can_id))
+    names = {can_id: frames.FRAMES[can_id][0] for can_id in _RANK}
+    tick_end = MERGE_WINDOW
+    while not all(s.exhausted for s in streams):
+        every = np.concatenate([s.below(tick_end) for s in streams])
+        tick_end += MERGE_WINDOW
+        if not len(every):
+            continue
+        rank = np.full(len(every), len(_RANK), dtype=np.int64)
+        for can_id, r in _RANK.items():
+            hit = every["can_id"] == can_id
+            rank[hit] = r
+            counts[names[can_id]] += int(np.count_nonzero(hit))
+        known = rank < len(_RANK)
+        every, rank = every[known], rank[known]
+        order = np.lexsort((np.arange(len(every)), rank, every["tick"]))  # stable in (tick, rank)
+        for rec in every[order]:
+            trace.record(int(rec["tick"]), int(rec["can_id"]), rec["data"][:rec["length"]])
     return counts
