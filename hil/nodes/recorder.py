@@ -62,8 +62,8 @@ def host_loop(bus: can.BusABC, host: HostSide, ticks: int, trace, *,
     """Drive (and record) a run of `ticks` ticks. `watch()` raises NodeError if a node died.
 
     `trace` has `record(tick, can_id, data)`: it gets every frame received
-    (`record="bus"`) or only the host's own DriveCommands (`record="own"`), in canonical
-    order; on any exit, the frames received so far are written. `pace`: what the host
+    (`record="bus"`), in canonical order, or only the host's own DriveCommands as they are
+    sent (`record="own"`: merge_trace orders them); on any exit, the frames received so far are written. `pace`: what the host
     answers with DriveCommand(m + LEAD): PlantSample(10 m) ("sample"), or DriveStatus(m)
     ("status": the 1 kHz frames only, for a host that filters the 10 kHz ones out; it
     needs every 1 kHz tick to run, i.e. no PlantSample or DriveStatus faults, see
@@ -87,8 +87,11 @@ def host_loop(bus: can.BusABC, host: HostSide, ticks: int, trace, *,
     status_id, command_id = frames.DRIVE_STATUS_ID, frames.DRIVE_COMMAND_ID
 
     def keep(tick, can_id, data):
-        pending.setdefault(tick, []).append((_RANK[can_id], can_id, bytes(data)))
         stats.frames[names[can_id]] += 1
+        if not everything:  # own frames only: the merge puts them in order, keep nothing here
+            trace.record(tick, can_id, data)
+            return
+        pending.setdefault(tick, []).append((_RANK[can_id], can_id, bytes(data)))
 
     def flush(below: int):
         for tick in sorted(t for t in pending if t < below):
