@@ -399,6 +399,8 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
     gate_max = -1  # the newest GateCommand tick sent (files DriveStatus in the trace)
     wall0 = clock()
     last_frame = wall0
+    sampled = False  # the silence timer runs from the first PlantSample on: before it the
+    #                  plant may still be starting (a cold numba cache takes 20 s and more)
     if profile is not None:
         profile.begin(wall0)  # again at the first frame
     while True:  # until the last tick ran (ticks > 0), or for ever
@@ -406,7 +408,7 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
             break
         frame = recv(0.1)
         if frame is None:
-            if clock() - last_frame > timeout and ticks > 0:
+            if sampled and clock() - last_frame > timeout and ticks > 0:
                 raise NodeError(f"firmware: no frame from the plant or the host for {timeout:g} s "
                                 f"(at tick {stats.ticks})")
             continue
@@ -423,6 +425,7 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
             continue
         elif realtime and newest_only:  # the newest sample queued: the older ones are superseded
             data = _newest_sample(recv, side, data, stats)
+        sampled = True
         k = next_tick(data)  # the tick this frame would run (-1: none)
         if k < 0:
             plant_sample(data)  # counts it (stale or short), runs nothing
