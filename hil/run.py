@@ -172,11 +172,14 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
             _start_threads(scenario, bus_spec=spec, parts=parts, ticks=ticks, options=options,
                            fw_node=fw_node, plant_node=plant_node)
         else:
+            # both start at once (their imports and numba cache loads overlap on the two
+            # cores); neither sends before the host's first DriveCommand, which comes only
+            # once both listen
             _start_process(fw_node, node_command("firmware", scenario, spec, parts, ticks,
                                                  options.realtime, options.profile))
-            _await_ready(fw_node, READY_TIMEOUT)
             _start_process(plant_node, node_command("plant", scenario, spec, parts, ticks,
                                                     options.realtime, options.profile))
+            _await_ready(fw_node, READY_TIMEOUT)
             _await_ready(plant_node, READY_TIMEOUT)
 
         def watch():
