@@ -47,7 +47,7 @@ from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, illinois_update, n_
 from plant.mechanics import constants as mechanics_constants
 from plant.mechanics import next_step_time, step_torque
 from plant.mechanics import rates as mechanics_rates
-from plant.validate import choice, integer, number, reject_unknown
+from plant.validate import choice, integer, motor_from_dict, number
 
 STATE_NAMES = ("i_a", "i_b", "i_c", "w_M", "theta_M")
 OUTPUT_NAMES = ("u_a", "u_b", "u_c", "T_e", "T_L")   # tick means [V] [V] [V] [N m] [N m]
@@ -99,12 +99,7 @@ class SrmParams:
 
     @classmethod
     def from_dict(cls, section: dict) -> "SrmParams":
-        reject_unknown("motor", section, cls)
-        values = dict(section)
-        kind = values.pop("kind", "srm")
-        if kind != "srm":
-            raise ValueError(f"motor.kind: SrmParams needs 'srm', got {kind!r}")
-        return cls(**values)
+        return motor_from_dict(cls, section, "srm")
 
     def pack(self) -> np.ndarray:
         block = np.zeros(8)

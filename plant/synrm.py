@@ -49,7 +49,7 @@ from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, illinois_update, n_
 from plant.mechanics import constants as mechanics_constants
 from plant.mechanics import next_step_time, step_torque
 from plant.mechanics import rates as mechanics_rates
-from plant.validate import integer, number, reject_unknown
+from plant.validate import integer, motor_from_dict, number
 
 STATE_NAMES = ("i_d", "i_q", "w_M", "theta_M")
 # tick means [V] x3, [N m] x2, end-of-tick currents [A] x2, tick means [V] x2
@@ -96,12 +96,7 @@ class SynrmParams:
 
     @classmethod
     def from_dict(cls, section: dict) -> "SynrmParams":
-        reject_unknown("motor", section, cls)
-        values = dict(section)
-        kind = values.pop("kind", "synrm")
-        if kind != "synrm":
-            raise ValueError(f"motor.kind: SynrmParams needs 'synrm', got {kind!r}")
-        return cls(**values)
+        return motor_from_dict(cls, section, "synrm")
 
     def pack(self) -> np.ndarray:
         block = np.zeros(8)

@@ -44,3 +44,14 @@ def choice(section: str, key: str, value, options) -> str:
     if value not in options:
         raise ValueError(f"{section}.{key}: must be one of {', '.join(map(repr, options))}, got {value!r}")
     return value
+
+
+def motor_from_dict(cls, section: dict, kind: str):
+    """A motor parameter dataclass from a [motor] table: unknown keys refused, `kind`
+    checked (it defaults to this motor's), the rest passed to the constructor."""
+    reject_unknown("motor", section, cls)
+    values = dict(section)
+    given = values.pop("kind", kind)
+    if given != kind:
+        raise ValueError(f"motor.kind: {cls.__name__} needs {kind!r}, got {given!r}")
+    return cls(**values)

@@ -751,18 +751,21 @@ class LocalBus(BusABC):
         if sock is None:
             raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down")
         with self._rx_lock:
-            if self._backlog:
-                datagram = self._backlog.popleft()
-            else:
-                try:
-                    datagram = self._read_datagram(sock, timeout)
-                except OSError as error:
-                    if self._sock is None:
-                        raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down") from None
-                    raise CanOperationError(f"hil_local: receive failed on channel {self.channel}: {error}") from error
-                if datagram is None:
-                    return None, False
+            datagram = self._next_datagram(sock, timeout)
+        if datagram is None:
+            return None, False
         return self._unpack(datagram), False
+
+    def _next_datagram(self, sock: socket.socket, timeout: Optional[float]) -> Optional[bytes]:
+        """The next datagram (the backlog's first), None on timeout; holds _rx_lock."""
+        if self._backlog:
+            return self._backlog.popleft()
+        try:
+            return self._read_datagram(sock, timeout)
+        except OSError as error:
+            if self._sock is None:
+                raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down") from None
+            raise CanOperationError(f"hil_local: receive failed on channel {self.channel}: {error}") from error
 
     def recv_frame(self, timeout: Optional[float] = None) -> Optional[tuple[int, bytes]]:
         """The next frame as (can_id, data bytes), without a can.Message; None on timeout.
@@ -779,17 +782,9 @@ class LocalBus(BusABC):
         deadline = None if timeout is None else time.perf_counter() + max(0.0, timeout)
         while True:
             with self._rx_lock:
-                if self._backlog:
-                    datagram = self._backlog.popleft()
-                else:
-                    try:
-                        datagram = self._read_datagram(sock, timeout)
-                    except OSError as error:
-                        if self._sock is None:
-                            raise CanOperationError(f"hil_local: bus on channel {self.channel} is shut down") from None
-                        raise CanOperationError(f"hil_local: receive failed on channel {self.channel}: {error}") from error
-                    if datagram is None:
-                        return None
+                datagram = self._next_datagram(sock, timeout)
+            if datagram is None:
+                return None
             if len(datagram) != DATAGRAM_SIZE or datagram[2] != VERSION or datagram[:2] != MAGIC:
                 self._unpack(datagram)  # raises its one-line error
             token, can_id, length, flags = _RAW_FIELDS.unpack_from(datagram, 4)
