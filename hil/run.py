@@ -11,7 +11,6 @@ run within a second or two with a NodeError naming it; what was recorded is kept
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -29,7 +28,7 @@ from hil.faults import FaultPlan
 from hil.nodes.bus_nodes import SentFrames
 from hil.nodes.firmware_side import SLOW_DIVISOR
 from hil.nodes.host import HostSide
-from hil.nodes.inprocess import assemble_signals, board_config
+from hil.nodes.inprocess import assemble_signals
 from hil.nodes.recorder import host_filters, host_loop, merge_trace, pace_for
 from hil.nodes.result import RunResult
 from hil.nodes.sink import read_rows

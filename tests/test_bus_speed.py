@@ -24,6 +24,7 @@ from hil.bus.local import CAN_EFF_FLAG
 from hil.bus.transport import new_channel_name, open_bus
 from hil.nodes.bus_nodes import SentFrames, firmware_loop, plant_loop
 from hil.nodes.inprocess import make_sides, run
+from hil.nodes.node_main import warm_up
 from hil.nodes.recorder import merge_trace
 from hil.nodes.sink import RowSink
 from hil.scenario import load_scenario
@@ -138,6 +139,7 @@ def test_merged_node_logs_are_the_in_process_trace(tmp_path, monkeypatch, window
 def test_realtime_plant_misses_only_the_deadlines_of_a_stall(tmp_path):
     # 1 ms ticks (a Python thread pair holds those); the firmware stalls 30 ms at tick 20
     scenario = load_scenario("srm-loria", ["scenario.tick=1e-3", "scenario.duration=0.12"])
+    warm_up(scenario)  # compile (a cold numba cache) before the clock runs, as the nodes do
     plant, fw, _ = make_sides(scenario)
     spec = f"virtual:{new_channel_name('tbs')}"
     plant_bus, fw_bus, host_bus = (open_bus(spec)[0] for _ in range(3))

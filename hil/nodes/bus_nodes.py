@@ -37,11 +37,8 @@ from hil.errors import NodeError
 from hil.nodes.firmware_side import SLOW_DIVISOR, FirmwareSide
 from hil.nodes.plant_side import LATCHED, PlantSide
 from hil.nodes.sink import RowSink
+from hil.bus.local import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG  # SocketCAN's can_id flags
 from hil.wire import frames
-
-CAN_EFF_FLAG = 0x80000000  # SocketCAN's flags in a raw can_id (extended, remote, error)
-CAN_RTR_FLAG = 0x40000000
-CAN_ERR_FLAG = 0x20000000
 
 
 def _message(can_id: int, data) -> can.Message:
