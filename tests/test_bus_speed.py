@@ -136,35 +136,41 @@ def test_merged_node_logs_are_the_in_process_trace(tmp_path, monkeypatch, window
     assert counts["DriveStatus"] == scenario.ticks // 10
 
 
-def test_realtime_plant_misses_only_the_deadlines_of_a_stall(tmp_path):
-    # 1 ms ticks (a Python thread pair holds those); the firmware stalls 30 ms at tick 20
-    scenario = load_scenario("srm-loria", ["scenario.tick=1e-3", "scenario.duration=0.12"])
-    warm_up(scenario)  # compile (a cold numba cache) before the clock runs, as the nodes do
+def _realtime_pair(scenario, directory, stall_at):
+    """A real-time plant loop against a firmware loop (threads, virtual bus); the firmware
+    stalls 30 ms after tick `stall_at` (None: never). Returns the plant's NodeStats."""
     plant, fw, _ = make_sides(scenario)
     spec = f"virtual:{new_channel_name('tbs')}"
     plant_bus, fw_bus, host_bus = (open_bus(spec)[0] for _ in range(3))
     ticks = scenario.ticks
 
     def stall(k, side):
-        if k == 20:
+        if k == stall_at:
             time.sleep(0.03)
 
-    out = {}
-
     def firmware():
-        out["fw"] = firmware_loop(fw_bus, fw, ticks, RowSink(tmp_path, "fw", fw.firmware.probe_names),
-                                  realtime=True, timeout=5.0, after_tick=stall)
+        firmware_loop(fw_bus, fw, ticks, RowSink(directory, "fw", fw.firmware.probe_names),
+                      realtime=True, timeout=5.0, after_tick=stall)
 
     thread = threading.Thread(target=firmware, daemon=True)
     thread.start()
     try:
-        stats = plant_loop(plant_bus, plant, ticks, RowSink(tmp_path, "plant", plant.signal_names),
+        stats = plant_loop(plant_bus, plant, ticks, RowSink(directory, "plant", plant.signal_names),
                            realtime=True, start_on_command=False, timeout=5.0)
         thread.join(5.0)
     finally:
         for b in (plant_bus, fw_bus, host_bus):
             b.shutdown()
     assert stats.ticks == ticks
+    return stats
+
+
+def test_realtime_plant_misses_only_the_deadlines_of_a_stall(tmp_path):
+    # 1 ms ticks (a Python thread pair holds those); the firmware stalls 30 ms at tick 20
+    scenario = load_scenario("srm-loria", ["scenario.tick=1e-3", "scenario.duration=0.12"])
+    warm_up(scenario)  # compile (a cold numba cache) before the clock runs, as the nodes do
+    _realtime_pair(scenario, tmp_path, None)  # a first pass warms every path of the loops
+    stats = _realtime_pair(scenario, tmp_path, 20)
     # the stall costs the deadlines of the ticks it spans (30, more on a loaded machine),
     # not every later tick (100): late answers to earlier ticks are not taken for the
     # current tick's, and the schedule resyncs
