@@ -84,3 +84,11 @@ def due(counters, index, divisor):
         return True
     counters[index] = c - 1
     return False
+
+
+@njit(cache=True, nogil=True)
+def resync(counters, index, divisor, tick):
+    """Reload down-counter `index` from the tick number, before `due`: a tick the firmware
+    never ran (a lost PlantSample) does not shift the slow ISR off the ticks 0, divisor,
+    2 divisor, ... where the host's command is fresh."""
+    counters[index] = (divisor - tick % divisor) % divisor

@@ -9,7 +9,7 @@ from numba import njit
 from firmware import board
 from firmware.isr import REGISTRY, isr
 from firmware.scheduler import (T_COUNT, T_HIST, T_MAX, T_MIN, T_OVERRUNS, T_WORST_TICK,
-                                bin_lower_ns, bin_of, due, new_timing, record_call)
+                                bin_lower_ns, bin_of, due, new_timing, record_call, resync)
 from hil.timing import percentile_ns
 from plant.sensors import SensorParams, new_rng, sample
 
@@ -55,6 +55,24 @@ def test_down_counter_runs_the_slow_isr_every_tenth_tick_and_latches_for_the_nex
     _run_schedule(35, 10, fast, slow)
     assert np.nonzero(slow)[0].tolist() == [0, 10, 20, 30]
     assert fast[0] == -1 and fast[1] == 0 and fast[10] == 0 and fast[11] == 10 and fast[34] == 30
+
+
+@njit(cache=True)
+def _run_with_gaps(ticks_run, divisor, slow_log):
+    counters = np.zeros(2, dtype=np.int64)
+    for k in ticks_run:
+        resync(counters, 1, divisor, k)
+        if due(counters, 1, divisor):
+            slow_log[k] = 1
+
+
+def test_resync_keeps_the_slow_isr_on_its_ticks_when_a_tick_is_lost():
+    ticks = np.array([k for k in range(35) if k not in (5, 20)])  # two lost PlantSamples
+    slow = np.zeros(35, np.int64)
+    _run_with_gaps(ticks, 10, slow)
+    # tick 20 never ran: its slow call is lost, but 30 is on time (not 31, as a bare
+    # down-counter would make it)
+    assert np.nonzero(slow)[0].tolist() == [0, 10, 30]
 
 
 def test_timing_record_counts_extremes_overruns_and_percentiles():

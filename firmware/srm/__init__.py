@@ -17,7 +17,7 @@ from numba import njit
 
 from firmware.program import Firmware
 from firmware.protection import apply_trip, check_inputs
-from firmware.scheduler import due, monotonic_ns, record_call
+from firmware.scheduler import due, monotonic_ns, record_call, resync
 from firmware.srm.current import current_isr
 from firmware.srm.memory import (
     DEFAULTS, PARAMS_DTYPE, PROBE_NAMES, STATE_DTYPE, make_params, make_state,
@@ -36,9 +36,7 @@ def tick(inputs, state, params, outputs, counters, timing, probe):
     current_isr(inputs, state, params, outputs)
     t1 = monotonic_ns()
     record_call(timing, 0, t1 - t0, k)
-    # the down-counter follows the tick number, so a missed ISR (a lost PlantSample) does
-    # not shift the speed loop off the ticks where the host's command is fresh
-    counters[1] = (SPEED_DIVISOR - k % SPEED_DIVISOR) % SPEED_DIVISOR
+    resync(counters, 1, SPEED_DIVISOR, k)
     if due(counters, 1, SPEED_DIVISOR):
         t0 = monotonic_ns()
         speed_isr(inputs, state, params, outputs)

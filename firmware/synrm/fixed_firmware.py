@@ -20,7 +20,7 @@ from numba import njit
 from firmware.clock import monotonic_ns
 from firmware.program import Firmware
 from firmware.protection import apply_trip, check_inputs
-from firmware.scheduler import due, record_call
+from firmware.scheduler import due, record_call, resync
 from firmware.synrm.fixed_current import current_isr_fixed
 from firmware.synrm.fixed_params import (I_FRAC, OVF_NAMES, PARAMS_DTYPE, STATE_DTYPE, V_FRAC, W_FRAC,
                                          make_params, make_state)
@@ -45,10 +45,8 @@ def tick(inputs, state, params, outputs, counters, timing, probe):
     t0 = monotonic_ns()
     current_isr_fixed(inputs, state, params, outputs)
     record_call(timing, 0, monotonic_ns() - t0, k)
-    # the down-counters follow the tick number: a missed ISR (a lost PlantSample) does
-    # not shift the 1 kHz loops off the ticks where the host's command is fresh
-    counters[1] = (SLOW_DIVISOR - k % SLOW_DIVISOR) % SLOW_DIVISOR
-    counters[2] = counters[1]
+    resync(counters, 1, SLOW_DIVISOR, k)
+    resync(counters, 2, SLOW_DIVISOR, k)
     if due(counters, 1, SLOW_DIVISOR):
         t0 = monotonic_ns()
         position_isr_fixed(inputs, state, params, outputs)
