@@ -546,7 +546,10 @@ class LocalBus(BusABC):
         if getattr(self, "_generation", None) is not None:
             self._generation.release()
             self._generation = None
-            self._generation_map.close()
+            try:
+                self._generation_map.close()
+            except BufferError:  # a compiled loop's view of it still alive: the GC closes it
+                pass
         if self._lock_fd >= 0:
             os.close(self._lock_fd)
             self._lock_fd = -1
@@ -743,6 +746,65 @@ class LocalBus(BusABC):
             return False
         finally:
             self._rx_lock.release()
+
+    # ---------------------------------------------------------------- compiled loops
+
+    def native_view(self, can_ids) -> Optional[dict]:
+        """What a compiled node loop (hil.nodes.compiled_loops) needs to move datagrams
+        itself, or None when this node cannot hand its I/O over (total_order, its own
+        receive filters, a classic bus). Frames waiting in the backlog (drained while a
+        send waited) are the loop's to take first (`_backlog`, oldest first).
+
+        rx_fd: our socket; token: ours (for the datagrams it builds); generation: the
+        channel's generation counter (a uint64 array on the shared map) and seen, the
+        one our peer list is of: a loop must hand a send back (`send_rest`) when they
+        differ; peer_fds: the peers in fan-out order; accepts[p, i]: peer p listens to
+        can_ids[i] (its filters, applied at the sender as in _fan_out)."""
+        import numpy as np
+
+        if self._sock is None or self.total_order or self._own_filters is not None or not self.fd:
+            return None
+        with self._tx_lock:
+            if self._generation[0] != self._generation_seen:
+                with self._channel_locked(None):
+                    self._rescan()
+            peers = list(self._peers)
+            if len(peers) > 1 and self._heard_suffix and not peers[0][0].endswith(self._heard_suffix):
+                self._answer_first(peers)
+                self._peers = peers
+            accepts = np.ones((len(peers), len(can_ids)), dtype=np.int64)
+            for p, (name, _sock) in enumerate(peers):
+                filters = self._peer_filters.get(name)
+                if filters is not None:
+                    accepts[p] = [_accepts(filters, can_id) for can_id in can_ids]
+            return {
+                "rx_fd": self._sock.fileno(), "token": self._token,
+                "generation": np.frombuffer(self._generation_map, dtype=np.uint64, count=1),
+                "seen": self._generation_seen,
+                "peer_fds": np.array([sock.fileno() for _n, sock in peers], dtype=np.int64),
+                "accepts": accepts,
+            }
+
+    def send_rest(self, datagram, can_id: int, start: int, timeout: Optional[float] = None) -> None:
+        """Finish a fan-out a compiled loop began with the peers of its native_view: send
+        `datagram` to peers[start:] the way _fan_out does (waiting on a full queue,
+        dropping a dead peer); start 0 after a membership change: a whole fan-out."""
+        data = bytes(datagram[:DATAGRAM_SIZE])
+        if start == 0:
+            self._fan_out(data, timeout, can_id)
+            return
+        deadline = None if timeout is None else time.monotonic() + max(0.0, float(timeout))
+        with self._tx_lock:
+            for name, sock in list(self._peers)[start:]:
+                filters = self._peer_filters.get(name)
+                if filters is not None and not _accepts(filters, can_id):
+                    continue
+                try:
+                    sock.send(data, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    self._send_blocking(name, sock, data, deadline, timeout)
+                except (ConnectionRefusedError, ConnectionResetError, BrokenPipeError):
+                    self._drop_peer(name, sock, deadline)
 
     # ---------------------------------------------------------------- receive
 

@@ -25,7 +25,6 @@ bus run, measured on these very loops.
 """
 from __future__ import annotations
 
-import struct
 import threading
 import time
 from pathlib import Path
@@ -34,7 +33,9 @@ import can
 import numpy as np
 
 from hil.errors import NodeError
-from hil.nodes.firmware_side import SLOW_DIVISOR, FirmwareSide
+from hil.nodes.compiled_io import NativeLink, answer, run_firmware, run_plant
+from hil.nodes.compiled_steps import OTHER, FirmwareStep, PlantStep
+from hil.nodes.firmware_side import SLOW_DIVISOR, FirmwareSide, as_u8
 from hil.nodes.plant_side import LATCHED, PlantSide
 from hil.nodes.sink import RowSink
 from hil.bus.local import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG  # SocketCAN's can_id flags
@@ -85,39 +86,44 @@ class FrameIO:
 # ---------------------------------------------------------------------------------------
 # what a node sent, streamed to its parts directory (the host merges them into the trace)
 
-_SENT = struct.Struct("<qii16s")  # trace tick, can_id, length, data (zero-padded)
 SENT_DTYPE = np.dtype([("tick", "<i8"), ("can_id", "<i4"), ("length", "<i4"), ("data", "u1", (16,))])
-assert SENT_DTYPE.itemsize == _SENT.size
 
 
 class SentFrames:
     """The frames one node sent, in sending order, streamed to `ROLE.frames`.
 
-    Each record is (trace tick, can_id, length, data): the tick the host's trace files
-    the frame under (hil.nodes.recorder). Flushed every `flush_frames` frames and on
-    close, so a node that dies keeps what it had flushed, as its RowSink does (every 1000
-    rows: the plant sends one frame a tick, so its frames and rows stay in step)."""
+    Each record is (trace tick, can_id, length, data zero-padded to 16 bytes): the tick
+    the host's trace files the frame under (hil.nodes.recorder). Flushed every
+    `flush_frames` frames and on close, so a node that dies keeps what it had flushed, as
+    its RowSink does (every 1000 rows: the plant sends one frame a tick, so its frames and
+    rows stay in step). A compiled loop (hil.nodes.compiled_steps) writes records straight
+    into the field arrays (`ticks`, `can_ids`, `lengths`, `data`) from `filled` on."""
 
     def __init__(self, directory, role: str, flush_frames: int = 1000):
         self.path = Path(directory) / f"{role}.frames"
         self._file = open(self.path, "wb")
-        self._buf = bytearray()
-        self._n = 0
-        self._flush_frames = int(flush_frames)
-        self.count = 0
+        self._records = np.zeros(int(flush_frames), dtype=SENT_DTYPE)
+        self.ticks, self.can_ids = self._records["tick"], self._records["can_id"]
+        self.lengths, self.data = self._records["length"], self._records["data"]
+        self.filled = 0  # records not written to the file yet
+        self.count = 0   # records written to the file
 
     def add(self, tick: int, can_id: int, data) -> None:
-        self._buf += _SENT.pack(tick, can_id, len(data), bytes(data))
-        self._n += 1
-        if self._n >= self._flush_frames:
+        i, payload = self.filled, as_u8(data)
+        self.ticks[i] = tick
+        self.can_ids[i] = can_id
+        self.lengths[i] = len(payload)
+        self.data[i, :len(payload)] = payload
+        self.filled = i + 1
+        if self.filled == len(self._records):
             self.flush()
 
     def flush(self) -> None:
-        if self._buf:
-            self._file.write(self._buf)
-            self.count += self._n
-            self._buf = bytearray()
-            self._n = 0
+        if self.filled:
+            self._file.write(self._records[:self.filled].tobytes())
+            self.count += self.filled
+            self._records[:self.filled] = 0  # the next records' padding
+            self.filled = 0
         self._file.flush()
 
     def close(self) -> None:
@@ -258,17 +264,18 @@ class StageProfile:
             acc[SEND] += clock() - t1
         return call
 
-    def timed_plant_sample(self, side: FirmwareSide):
-        """`side.plant_sample` split into isr (the timing record's growth) and decode."""
+    def timed_isr(self, run, timing):
+        """`run` (FirmwareSide.plant_sample, a FirmwareStep's step) split into isr (the
+        growth of the firmware's timing record) and decode."""
         from firmware.scheduler import T_SUM
 
-        acc, clock, run = self.seconds, time.perf_counter, side.plant_sample
-        isr_sum = side.timing[:, T_SUM]  # [ns] per ISR, a view the firmware adds to
+        acc, clock = self.seconds, time.perf_counter
+        isr_sum = timing[:, T_SUM]  # [ns] per ISR, a view the firmware adds to
 
-        def call(data):
+        def call(*args):
             t0 = clock()
             before = int(isr_sum.sum())
-            out = run(data)
+            out = run(*args)
             isr = int(isr_sum.sum()) - before  # [ns]
             dt = clock() - t0
             self.isr_ns += isr
@@ -281,19 +288,29 @@ class StageProfile:
 def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
                realtime: bool = False, start_on_command: bool = True, timeout: float = 10.0,
                stop: threading.Event | None = None, sent: SentFrames | None = None,
-               profile: StageProfile | None = None) -> NodeStats:
+               profile: StageProfile | None = None, compiled: bool = True) -> NodeStats:
     """Run the plant for `ticks` ticks on `bus`. Raises NodeError on a silent firmware.
 
-    `profile`, if given, accumulates where the loop's time goes (see StageProfile)."""
+    `profile`, if given, accumulates where the loop's time goes (see StageProfile).
+    `compiled`: where it can (a run without faults, a node that logs what it sends), the
+    side's work runs as compiled steps (hil.nodes.compiled_steps.PlantStep: the same
+    calls, results and recordings)."""
     stats = NodeStats()
     io = FrameIO(bus)
     send, recv = io.send, io.recv
     sample_frames, advance, latch = side.sample_frames, side.advance, side.latch
     sink_add, sent_add, sleep_until = sink.add, None if sent is None else sent.add, _sleep_until
+    step = None
+    if compiled and sent is not None and PlantStep.unsupported(side) is None:
+        step = PlantStep(side, sink, sent)  # it records rows and sent frames itself
+        sample_frames, advance, latch = step.sample_frames, step.advance, step.latch
+        sink_add, sent_add = _discard, None
     if profile is not None:  # the same loop, through timed callables
         send, recv = profile.timed_send(io), profile.timed_recv(recv)
         sample_frames, advance = profile.timed(sample_frames, PLANT), profile.timed(advance, PLANT)
-        latch, sink_add = profile.timed(latch, DECODE), profile.timed(sink_add, RECORD)
+        latch = profile.timed(latch, DECODE)
+        if step is None:  # else the steps record (their cost is in plant)
+            sink_add = profile.timed(sink_add, RECORD)
         sleep_until = profile.timed(sleep_until, WAITING)
         if sent_add is not None:
             sent_add = profile.timed(sent_add, RECORD)
@@ -306,45 +323,53 @@ def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
         profile.begin(wall0)
     ts = side.plant.tick
     start = wall0  # [s] wall time at which the current tick starts (real time)
-    for k in range(ticks):
-        if stop is not None and stop.is_set():
-            break
-        if realtime:
-            start = wall0 + k * ts + stats.slip_s
-            late = clock() - start
-            if late > ts:  # a period or more behind: the schedule starts again from now
-                stats.resyncs += 1
-                stats.slip_s += late
-                start += late
-            else:
-                sleep_until(start)
-        for data in sample_frames():  # after the plan's PlantSample faults
-            send(sample_id, data)
-            if sent_add is not None:
-                sent_add(_tick_of(data), sample_id, data)
-        sink_add(advance())
-        # the GateCommands that will answer (0 when the sample was dropped, or the
-        # firmware's answer is: the lock-step does not wait for what cannot come)
-        expected = side.expected_gates
-        deadline = start + ts if realtime else clock() + timeout
-        while expected > 0:
-            remaining = deadline - clock()
-            if remaining <= 0:
-                if realtime:
-                    stats.missed_deadlines += 1
-                    break
-                raise NodeError(f"plant: no GateCommand({k}) from the firmware within {timeout:g} s")
-            frame = recv(remaining)
-            if frame is None:
-                continue
-            can_id, data = frame
-            if can_id != gate_id:
-                continue
-            outcome = latch(data)
-            if realtime and outcome != LATCHED and _tick_of(data) != k:
-                continue  # a late answer to an earlier tick: not this tick's
-            expected -= 1
-        stats.ticks = k + 1
+    native = step is not None and profile is None and NativeLink.available(bus)
+    try:
+        if native:  # the same loop, its I/O compiled too
+            run_plant(bus, step, ticks, realtime=realtime, timeout=timeout, stop=stop,
+                      stats=stats, wall0=wall0, sleep_until=sleep_until)
+        for k in range(0 if not native else ticks, ticks):
+            if stop is not None and stop.is_set():
+                break
+            if realtime:
+                start = wall0 + k * ts + stats.slip_s
+                late = clock() - start
+                if late > ts:  # a period or more behind: the schedule starts again from now
+                    stats.resyncs += 1
+                    stats.slip_s += late
+                    start += late
+                else:
+                    sleep_until(start)
+            for data in sample_frames():  # after the plan's PlantSample faults
+                send(sample_id, data)
+                if sent_add is not None:
+                    sent_add(_tick_of(data), sample_id, data)
+            sink_add(advance())
+            # the GateCommands that will answer (0 when the sample was dropped, or the
+            # firmware's answer is: the lock-step does not wait for what cannot come)
+            expected = side.expected_gates
+            deadline = start + ts if realtime else clock() + timeout
+            while expected > 0:
+                remaining = deadline - clock()
+                if remaining <= 0:
+                    if realtime:
+                        stats.missed_deadlines += 1
+                        break
+                    raise NodeError(f"plant: no GateCommand({k}) from the firmware within {timeout:g} s")
+                frame = recv(remaining)
+                if frame is None:
+                    continue
+                can_id, data = frame
+                if can_id != gate_id:
+                    continue
+                outcome = latch(data)
+                if realtime and outcome != LATCHED and _tick_of(data) != k:
+                    continue  # a late answer to an earlier tick: not this tick's
+                expected -= 1
+            stats.ticks = k + 1
+    finally:
+        if step is not None:
+            step.sync()  # the rows and frames it wrote, also when the run fails
     wall1 = clock()
     stats.wall_time = wall1 - wall0
     if profile is not None:
@@ -359,7 +384,7 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
                   realtime: bool = False, timeout: float = 10.0,
                   stop: threading.Event | None = None, after_tick=None,
                   sent: SentFrames | None = None, newest_only: bool = False,
-                  profile: StageProfile | None = None) -> NodeStats:
+                  profile: StageProfile | None = None, compiled: bool = True) -> NodeStats:
     """Answer PlantSamples with GateCommands until tick `ticks - 1` (0: for ever).
 
     `newest_only` (real time): of the PlantSamples queued, run the newest only, as a drive
@@ -371,7 +396,12 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
     policy of hil.timing uses it; it may raise NodeError to stop the run).
 
     `profile`, if given, accumulates where the loop's time goes from the first frame on
-    (see StageProfile)."""
+    (see StageProfile). `compiled`: where it can (no bus faults, not newest_only, a node
+    that logs what it sends), each frame is handled by one compiled call
+    (hil.nodes.compiled_steps.FirmwareStep: the same results and recordings)."""
+    if compiled and sent is not None and FirmwareStep.unsupported(side, newest_only) is None:
+        return _firmware_loop_compiled(bus, side, ticks, sink, realtime=realtime, timeout=timeout,
+                                       stop=stop, after_tick=after_tick, sent=sent, profile=profile)
     stats = NodeStats()
     io = FrameIO(bus)
     send, recv = io.send, io.recv
@@ -382,7 +412,7 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
         send, recv = profile.timed_send(io), profile.timed_recv(recv, begin_on_first_frame=True)
         drive_command, next_tick = profile.timed(drive_command, DECODE), profile.timed(next_tick, DECODE)
         command_ready = profile.timed(command_ready, DECODE)
-        plant_sample = profile.timed_plant_sample(side)
+        plant_sample = profile.timed_isr(plant_sample, side.timing)
         sink_add = profile.timed(sink_add, RECORD)
         if sent_add is not None:
             sent_add = profile.timed(sent_add, RECORD)
@@ -458,6 +488,71 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
     if sent is not None:
         sent.close()
     return stats
+
+
+def _firmware_loop_compiled(bus, side: FirmwareSide, ticks: int, sink: RowSink, *, realtime: bool,
+                            timeout: float, stop, after_tick, sent: SentFrames,
+                            profile: StageProfile | None) -> NodeStats:
+    """firmware_loop through a FirmwareStep: on the local bus with its I/O compiled too
+    (hil.nodes.compiled_io.run_firmware), else receive, one compiled call, send."""
+    stats = NodeStats()
+    io = FrameIO(bus)
+    send, recv = io.send, io.recv
+    step = FirmwareStep(side, sink, sent, wait_command=not realtime, latest_only=realtime)
+    handle = step.step
+    if profile is not None:  # the same loop, through timed callables
+        send, recv = profile.timed_send(io), profile.timed_recv(recv, begin_on_first_frame=True)
+        step.step = profile.timed_isr(handle, side.timing)
+    clock = time.perf_counter
+    sample_id = frames.PLANT_SAMPLE_ID
+    wall0 = clock()
+    last_frame = wall0
+    sampled = False  # the silence timer runs from the first PlantSample on (see firmware_loop)
+    if profile is not None:
+        profile.begin(wall0)  # again at the first frame
+    try:
+        if profile is None and NativeLink.available(bus):
+            run_firmware(bus, step, ticks, timeout=timeout, stop=stop, after_tick=after_tick,
+                         stats=stats, send=send)
+        else:
+            while True:  # until the last tick ran (ticks > 0), or for ever
+                if stop is not None and stop.is_set():
+                    break
+                frame = recv(0.1)
+                if frame is None:
+                    if sampled and clock() - last_frame > timeout and ticks > 0:
+                        raise NodeError(f"firmware: no frame from the plant or the host for {timeout:g} s "
+                                        f"(at tick {stats.ticks})")
+                    continue
+                last_frame = clock()
+                can_id, data = frame
+                out = answer(step, can_id, data, send)
+                if out <= 0:  # nothing sent
+                    if can_id == sample_id:
+                        sampled = True
+                    elif out == OTHER and can_id not in frames.FRAMES:
+                        stats.unknown_frames += 1
+                    continue
+                sampled = True
+                stats.ticks += 1
+                k = step.last_tick
+                if after_tick is not None:
+                    after_tick(k, side)
+                if ticks > 0 and k >= ticks - 1:
+                    break  # the last tick ends the run
+    finally:
+        step.sync()  # the rows and frames it wrote, also when the run fails
+    wall1 = clock()
+    stats.wall_time = wall1 - wall0
+    if profile is not None:
+        profile.end(wall1, stats.ticks)
+    sink.close()
+    sent.close()
+    return stats
+
+
+def _discard(_row) -> None:
+    """The row sink of a loop whose compiled steps record the rows themselves."""
 
 
 def _newest_sample(recv, side: FirmwareSide, data, stats: NodeStats):

@@ -4,6 +4,9 @@ A node writes `NAME.json` (the column names) and appends float64 rows to `NAME.f
 flushing every `flush_rows` rows: memory stays flat however long the run, and a node
 killed with SIGKILL loses at most the last unflushed rows. `read_rows` reads whole rows
 back (a torn last row is dropped).
+
+A compiled loop (hil.nodes.compiled_steps) writes rows straight into `buffer` from row
+`filled` on, advances `filled`, and calls `flush()` when the buffer is full.
 """
 from __future__ import annotations
 
@@ -19,21 +22,21 @@ class RowSink:
         self.columns = tuple(columns)
         (Path(directory) / f"{name}.json").write_text(json.dumps({"columns": list(self.columns)}))
         self._file = open(self.path, "wb")
-        self._buf = np.zeros((flush_rows, max(len(self.columns), 1)), dtype=np.float64)
-        self._n = 0
-        self.rows = 0
+        self.buffer = np.zeros((flush_rows, max(len(self.columns), 1)), dtype=np.float64)
+        self.filled = 0  # rows of `buffer` not written to the file yet
+        self.rows = 0    # rows written to the file
 
     def add(self, row) -> None:
-        self._buf[self._n, :len(self.columns)] = row
-        self._n += 1
-        if self._n == self._buf.shape[0]:
+        self.buffer[self.filled, :len(self.columns)] = row
+        self.filled += 1
+        if self.filled == self.buffer.shape[0]:
             self.flush()
 
     def flush(self) -> None:
-        if self._n:
-            self._file.write(self._buf[:self._n, :len(self.columns)].tobytes())
-            self.rows += self._n
-            self._n = 0
+        if self.filled:
+            self._file.write(self.buffer[:self.filled, :len(self.columns)].tobytes())
+            self.rows += self.filled
+            self.filled = 0
         self._file.flush()
 
     def close(self) -> None:
