@@ -323,11 +323,11 @@ def plant_loop(bus: can.BusABC, side: PlantSide, ticks: int, sink: RowSink, *,
         profile.begin(wall0)
     ts = side.plant.tick
     start = wall0  # [s] wall time at which the current tick starts (real time)
-    native = step is not None and profile is None and NativeLink.available(bus)
+    native = step is not None and NativeLink.available(bus)
     try:
         if native:  # the same loop, its I/O compiled too
             run_plant(bus, step, ticks, realtime=realtime, timeout=timeout, stop=stop,
-                      stats=stats, wall0=wall0, sleep_until=sleep_until)
+                      stats=stats, wall0=wall0, sleep_until=_sleep_until, profile=profile)
         for k in range(0 if not native else ticks, ticks):
             if stop is not None and stop.is_set():
                 break
@@ -511,9 +511,10 @@ def _firmware_loop_compiled(bus, side: FirmwareSide, ticks: int, sink: RowSink, 
     if profile is not None:
         profile.begin(wall0)  # again at the first frame
     try:
-        if profile is None and NativeLink.available(bus):
+        if NativeLink.available(bus):
+            step.step = handle  # (not timed: the compiled loop profiles itself)
             run_firmware(bus, step, ticks, timeout=timeout, stop=stop, after_tick=after_tick,
-                         stats=stats, send=send)
+                         stats=stats, send=io.send, profile=profile)
         else:
             while True:  # until the last tick ran (ticks > 0), or for ever
                 if stop is not None and stop.is_set():

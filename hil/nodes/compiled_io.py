@@ -38,8 +38,11 @@ from hil.wire import frames
 (IO_RX_FD, IO_TOKEN, IO_SEEN, IO_SPIN_NS, IO_IDLE_MS, IO_ERRNO, IO_LENGTH, IO_CAN_ID,
  IO_PEER, IO_UNKNOWN, IO_SAMPLED, IO_TICKS, IO_TICKED, IO_STATUS, IO_LAST, IO_EVERY_TICK,
  IO_K, IO_K_END, IO_PHASE, IO_REALTIME, IO_T0_NS, IO_TS_NS, IO_SLIP_NS, IO_RESYNCS,
- IO_MISSED, IO_DEADLINE_NS, IO_WAIT_NS, IO_WAKE_NS, IO_INJECT) = range(29)
-IO_SIZE = 29
+ IO_MISSED, IO_DEADLINE_NS, IO_WAIT_NS, IO_WAKE_NS, IO_INJECT,
+ # the stage profile (IO_PROFILE set): [ns] per stage since IO_P_FIRST_NS, see `lap`
+ IO_PROFILE, IO_P_FIRST_NS, IO_P_LAST_NS, IO_P_RECEIVE, IO_P_WAITING, IO_P_DECODE, IO_P_SEND,
+ IO_P_PLANT) = range(37)
+IO_SIZE = 37
 
 (R_DONE, R_IDLE, R_FLUSH, R_SEND, R_SLEEP, R_GAP, R_TICK, R_INJECTED, R_FOREIGN,
  R_ERROR) = range(10)
@@ -132,12 +135,34 @@ def answer(step, can_id: int, data, send) -> int:
     return out
 
 
-def run_firmware(bus, step, ticks: int, *, timeout: float, stop, after_tick, stats, send) -> None:
-    """firmware_loop's run through the generated `run` (see the module docstring)."""
+def _profiled(io, profile) -> None:
+    io[IO_PROFILE] = int(profile is not None)
+
+
+def _report_profile(io, profile, isr_ns: int = 0) -> None:
+    """The compiled loop's stage times into a StageProfile (hil.nodes.bus_nodes)."""
+    from hil.nodes.bus_nodes import DECODE, ISR, PLANT, RECEIVE, SEND, WAITING
+
+    for stage, at in ((RECEIVE, IO_P_RECEIVE), (WAITING, IO_P_WAITING), (DECODE, IO_P_DECODE),
+                      (SEND, IO_P_SEND), (PLANT, IO_P_PLANT)):
+        profile.add(stage, io[at] * 1e-9)
+    profile.add(DECODE, -isr_ns * 1e-9)  # the step's time less the ISRs' own
+    profile.add(ISR, isr_ns * 1e-9)
+    profile.isr_ns += isr_ns
+
+
+def run_firmware(bus, step, ticks: int, *, timeout: float, stop, after_tick, stats, send,
+                 profile=None) -> None:
+    """firmware_loop's run through the generated `run` (see the module docstring);
+    `profile` (a StageProfile) gets its stages from the first PlantSample on."""
+    from firmware.scheduler import T_SUM
+
     link = NativeLink(bus, (frames.GATE_COMMAND_ID, frames.DRIVE_STATUS_ID))
     side, io = step.side, link.io
     io[IO_LAST] = ticks - 1 if ticks > 0 else -1
     io[IO_EVERY_TICK] = int(after_tick is not None)
+    _profiled(io, profile)
+    isr_before = int(side.timing[:, T_SUM].sum())
     tail = step.native_tail()
     clock = time.perf_counter
     last_frame = clock()
@@ -183,11 +208,15 @@ def run_firmware(bus, step, ticks: int, *, timeout: float, stop, after_tick, sta
         stats.ticks += int(io[IO_TICKS])
         stats.unknown_frames += int(io[IO_UNKNOWN])
         link.close()
+        if profile is not None and io[IO_P_FIRST_NS]:
+            profile.begin(io[IO_P_FIRST_NS] * 1e-9)
+            _report_profile(io, profile, int(side.timing[:, T_SUM].sum()) - isr_before)
 
 
 def run_plant(bus, step, ticks: int, *, realtime: bool, timeout: float, stop, stats,
-              wall0: float, sleep_until) -> None:
-    """plant_loop's run through the generated `run` (see the module docstring)."""
+              wall0: float, sleep_until, profile=None) -> None:
+    """plant_loop's run through the generated `run` (see the module docstring);
+    `profile` (a StageProfile, begun at wall0) gets its stages."""
     link = NativeLink(bus, (frames.PLANT_SAMPLE_ID,))
     io = link.io
     plant = step.side.plant
@@ -197,6 +226,8 @@ def run_plant(bus, step, ticks: int, *, realtime: bool, timeout: float, stop, st
     io[IO_REALTIME] = int(realtime)
     io[IO_T0_NS] = int(round(wall0 * 1e9))  # perf_counter and monotonic_ns: CLOCK_MONOTONIC
     io[IO_TS_NS] = int(round(plant.tick * 1e9))
+    _profiled(io, profile)
+    io[IO_P_FIRST_NS] = io[IO_P_LAST_NS] = io[IO_T0_NS]
     tail = step.native_tail()
     try:
         while True:
@@ -226,3 +257,5 @@ def run_plant(bus, step, ticks: int, *, realtime: bool, timeout: float, stop, st
         stats.resyncs += int(io[IO_RESYNCS])
         stats.slip_s += io[IO_SLIP_NS] * 1e-9
         link.close()
+        if profile is not None:
+            _report_profile(io, profile)
