@@ -12,6 +12,8 @@ intrinsics, as firmware.clock calls clock_gettime: the callers stay cacheable
     poll_in(fd, timeout_ms)        > 0 when fd has a datagram to read, 0 on timeout, < 0 error
     yield_core()                   sched_yield()
     wall_time_s()                  CLOCK_REALTIME [s] (time.time(): the datagram timestamp)
+    clock_ns()                     CLOCK_MONOTONIC [ns] (time.perf_counter_ns())
+    sleep_until_ns(t_ns)           clock_nanosleep to t_ns on CLOCK_MONOTONIC (absolute)
     put_datagram(...)/frame_of()   write / read a datagram (hil.bus.local's layout)
     receive(fd, buf, spin_ns)      the next datagram, polling `spin_ns` as LocalBus.recv
     fan_out(...)                   a datagram to every peer that listens, never waiting
@@ -26,7 +28,6 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from firmware.clock import monotonic_ns
 from hil.bus.local import (
     CANFD_BRS, CANFD_FDF, DATA_OFFSET, DATAGRAM_SIZE, HEADER_SIZE, MAGIC, VERSION,
 )
@@ -35,6 +36,8 @@ EAGAIN = errno.EAGAIN
 MSG_DONTWAIT = 0x40  # linux/socket.h
 POLLIN = 0x001
 CLOCK_REALTIME = 0
+CLOCK_MONOTONIC = 1
+TIMER_ABSTIME = 1
 MAGIC0, MAGIC1 = MAGIC[0], MAGIC[1]
 # canfd_frame fields, from the datagram's start
 CAN_ID_AT, LEN_AT, FLAGS_AT, TOKEN_AT, TIMESTAMP_AT = HEADER_SIZE, HEADER_SIZE + 4, HEADER_SIZE + 5, 4, 8
@@ -135,6 +138,44 @@ def wall_time_s(typingctx):
 
 
 @intrinsic
+def clock_ns(typingctx):
+    """CLOCK_MONOTONIC [ns] from the kernel (time.perf_counter_ns's clock). The node loops
+    pace and time out on it: firmware.clock's TSC scale may drift from it by parts per
+    million, tens of microseconds over a real-time run."""
+    def codegen(context, builder, signature, args):
+        timespec = ir.ArrayType(_i64, 2)
+        ts = cgutils.alloca_once(builder, timespec)
+        builder.call(_libc(builder, "clock_gettime", _i32, [_i32, timespec.as_pointer()]),
+                     [ir.Constant(_i32, CLOCK_MONOTONIC), ts])
+        zero = ir.Constant(_i32, 0)
+        sec = builder.load(builder.gep(ts, [zero, zero]))
+        nsec = builder.load(builder.gep(ts, [zero, ir.Constant(_i32, 1)]))
+        return builder.add(builder.mul(sec, ir.Constant(_i64, 1_000_000_000)), nsec)
+    return types.int64(), codegen
+
+
+@intrinsic
+def sleep_until_ns(typingctx, t_ns):
+    """clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME) to `t_ns` (clock_ns's scale);
+    0, or the error number (EINTR: a signal came)."""
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        (t,) = args
+        timespec = ir.ArrayType(_i64, 2)
+        ts = cgutils.alloca_once(builder, timespec)
+        zero = ir.Constant(_i32, 0)
+        billion = ir.Constant(_i64, 1_000_000_000)
+        builder.store(builder.sdiv(t, billion), builder.gep(ts, [zero, zero]))
+        builder.store(builder.srem(t, billion), builder.gep(ts, [zero, ir.Constant(_i32, 1)]))
+        fn = _libc(builder, "clock_nanosleep", _i32, [_i32, _i32, timespec.as_pointer(), timespec.as_pointer()])
+        r = builder.call(fn, [ir.Constant(_i32, CLOCK_MONOTONIC), ir.Constant(_i32, TIMER_ABSTIME),
+                              ts, ir.Constant(timespec.as_pointer(), None)])
+        return builder.sext(r, _i64)
+    return sig, codegen
+
+
+@intrinsic
 def _store_f64(typingctx, buf, at, value):
     """buf[at:at+8] = the bytes of float64 `value` (little-endian, as struct "<d")."""
     sig = types.none(buf, types.int64, types.float64)
@@ -186,8 +227,8 @@ def receive(rx_fd, buf, spin_ns):
     n = recv_nowait(rx_fd, buf)
     if n != -EAGAIN:
         return n
-    end = monotonic_ns() + spin_ns
-    while monotonic_ns() < end:
+    end = clock_ns() + spin_ns
+    while clock_ns() < end:
         yield_core()
         n = recv_nowait(rx_fd, buf)
         if n != -EAGAIN:

@@ -48,6 +48,7 @@ IO_SIZE = 37
  R_ERROR) = range(10)
 PHASE_SAMPLE, PHASE_ADVANCE, PHASE_WAIT = range(3)
 SPIN_LIMIT_NS = 300_000  # [ns] real time: longer than this to the next tick, sleep in Python
+SLEEP_MARGIN_NS = 40_000  # [ns] real time: a timer wakes the plant this early, it spins the rest
 IDLE_MS = 100            # [ms] silence after which the loop gives Python a turn
 
 
@@ -113,6 +114,13 @@ class NativeLink:
     def close(self) -> None:
         """Drop the view of the channel's shared map (the bus can then close it)."""
         self.view = None
+
+
+def idle_head() -> tuple:
+    """The I/O arguments of a generated `run` with no socket and no peer (warm-up calls)."""
+    return (np.zeros(IO_SIZE, dtype=np.int64), np.zeros(DATAGRAM_SIZE + 1, dtype=np.uint8),
+            np.zeros(DATAGRAM_SIZE, dtype=np.uint8), np.zeros(0, dtype=np.int64),
+            np.zeros((0, 2), dtype=np.int64), np.zeros(1, dtype=np.uint64))
 
 
 def answer(step, can_id: int, data, send) -> int:
@@ -243,7 +251,7 @@ def run_plant(bus, step, ticks: int, *, realtime: bool, timeout: float, stop, st
                     raise NodeError(f"plant: no GateCommand({int(io[IO_K])}) from the firmware "
                                     f"within {timeout:g} s")
             elif code == R_FLUSH:
-                step.flush()
+                step.flush(room=1)
             elif code == R_SLEEP:
                 sleep_until(io[IO_WAKE_NS] * 1e-9)
             elif code == R_SEND:

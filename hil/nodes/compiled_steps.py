@@ -32,8 +32,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from firmware.clock import monotonic_ns
-from hil.bus.native import EAGAIN, receive, recv_nowait
+from hil.bus.native import EAGAIN, clock_ns, receive, recv_nowait
 from hil.nodes.codegen import NotGeneratable, function_name, generated_module
 from hil.nodes.compiled_io import (
     IO_P_FIRST_NS, IO_P_LAST_NS, IO_P_RECEIVE, IO_P_WAITING, IO_PROFILE, IO_RX_FD,
@@ -153,7 +152,7 @@ def lap(io, stage):
     """Profile (io[IO_PROFILE] set): the time since the last lap goes to `stage` (an io
     index), from the first lap after io[IO_P_FIRST_NS] is set on. Free when not profiling."""
     if io[IO_PROFILE]:
-        now = monotonic_ns()
+        now = clock_ns()
         if io[IO_P_FIRST_NS]:
             io[stage] += now - io[IO_P_LAST_NS]
         io[IO_P_LAST_NS] = now
@@ -348,14 +347,15 @@ Do not edit: regenerated whenever a source it depends on changes (hash {digest})
 """
 from numba import njit
 
-from firmware.clock import monotonic_ns
-from hil.bus.native import DATA_OFFSET, FD_BRS, fan_out, frame_of, poll_in, put_datagram
+from hil.bus.native import (
+    DATA_OFFSET, FD_BRS, clock_ns, fan_out, frame_of, poll_in, put_datagram, sleep_until_ns,
+)
 from hil.nodes.compiled_io import (
     IO_CAN_ID, IO_DEADLINE_NS, IO_ERRNO, IO_IDLE_MS, IO_INJECT, IO_K, IO_K_END, IO_LENGTH,
     IO_MISSED, IO_PEER, IO_PHASE, IO_REALTIME, IO_RESYNCS, IO_RX_FD, IO_SEEN, IO_SLIP_NS,
     IO_SPIN_NS, IO_T0_NS, IO_TOKEN, IO_TS_NS, IO_WAIT_NS, IO_WAKE_NS, PHASE_ADVANCE,
     PHASE_SAMPLE, PHASE_WAIT, R_DONE, R_ERROR, R_FLUSH, R_FOREIGN, R_IDLE, R_INJECTED, R_SEND,
-    R_SLEEP, SPIN_LIMIT_NS,
+    R_SLEEP, SLEEP_MARGIN_NS, SPIN_LIMIT_NS,
 )
 from hil.nodes.compiled_io import IO_P_DECODE, IO_P_PLANT, IO_P_SEND, IO_P_WAITING
 from hil.nodes.compiled_steps import (
@@ -414,16 +414,18 @@ def run(io, rxbuf, txbuf, peer_fds, accepts, generation,
                 return R_FLUSH
             if io[IO_REALTIME]:
                 start = io[IO_T0_NS] + k * ts_ns + io[IO_SLIP_NS]
-                late = monotonic_ns() - start
+                late = clock_ns() - start
                 if late > ts_ns:  # a period or more behind: the schedule starts again from now
                     io[IO_RESYNCS] += 1
                     io[IO_SLIP_NS] += late
                     start += late
-                elif start - monotonic_ns() > SPIN_LIMIT_NS:
+                elif start - clock_ns() > SPIN_LIMIT_NS:
                     io[IO_WAKE_NS] = start
                     return R_SLEEP
-                else:
-                    while monotonic_ns() < start:
+                else:  # sleep to SLEEP_MARGIN_NS before the tick (a timer's wake-up is late), spin the rest
+                    if start - clock_ns() > SLEEP_MARGIN_NS:
+                        sleep_until_ns(start - SLEEP_MARGIN_NS)
+                    while clock_ns() < start:
                         pass
                 io[IO_DEADLINE_NS] = start + ts_ns
                 lap(io, IO_P_WAITING)
@@ -442,11 +444,11 @@ def run(io, rxbuf, txbuf, peer_fds, accepts, generation,
                     sent_ticks, sent_ids, sent_lengths, sent_data)
             lap(io, IO_P_PLANT)
             io[IO_PHASE] = PHASE_WAIT
-            io[IO_WAIT_NS] = monotonic_ns()
+            io[IO_WAIT_NS] = clock_ns()
         # wait for GateCommand(k); in real time until the tick's deadline only
         spin = io[IO_SPIN_NS]
         if io[IO_REALTIME]:
-            left = io[IO_DEADLINE_NS] - monotonic_ns()
+            left = io[IO_DEADLINE_NS] - clock_ns()
             if left <= 0:
                 io[IO_MISSED] += 1
                 io[IO_K] = k + 1
@@ -463,7 +465,7 @@ def run(io, rxbuf, txbuf, peer_fds, accepts, generation,
             n = receive_lap(io, rxbuf, spin)
         if n == 0:
             if io[IO_REALTIME]:
-                left = io[IO_DEADLINE_NS] - monotonic_ns()
+                left = io[IO_DEADLINE_NS] - clock_ns()
                 if left > 2000000:  # [ns] more than 2 ms to go: sleep in poll (a slow tick)
                     poll_in(io[IO_RX_FD], left // 1000000 - 1)
                 continue
@@ -509,11 +511,14 @@ class _Recording:
         self.sink.filled = int(self.link[F_ROW_N])
         self.sent.filled = int(self.link[F_SENT_N])
 
-    def flush(self) -> None:
-        """Write what the sinks hold to their files."""
+    def flush(self, room: int = 2) -> None:
+        """Write each sink that has no room left (at most `room` free sent-frame
+        records) to its file, as its own add() would: rows every flush_rows rows."""
         self.end_block()
-        self.sink.flush()
-        self.sent.flush()
+        if self.sink.filled == len(self.sink.buffer):
+            self.sink.flush()
+        if self.sent.filled >= len(self.sent.ticks) - room:
+            self.sent.flush()
         self.begin_block()
 
 
@@ -588,6 +593,16 @@ class FirmwareStep(_Recording):
             self.begin_block()
         return int(out)
 
+    def warm_up(self) -> None:
+        """Compile (or load) every function of the step: runs this side's next PlantSample
+        through it, so call it on a throwaway side. `run` is called with nothing to do."""
+        from hil.nodes.compiled_io import IO_INJECT, R_INJECTED, idle_head
+
+        head = idle_head()
+        head[0][IO_INJECT] = -1  # "an injected datagram was handled": it returns at once
+        if self.native_run(*head, *self.native_tail()) != R_INJECTED:
+            raise RuntimeError("FirmwareStep.warm_up: the compiled loop did not return at once")
+
     def native_tail(self) -> tuple:
         """The arguments of the generated `run` after the I/O ones (hil.nodes.compiled_io)."""
         s, sent = self.side, self.sent
@@ -648,6 +663,17 @@ class PlantStep(_Recording):
         self.k = side.k  # the tick being worked on
         self.begin_block()
 
+    def warm_up(self, gate_command) -> None:
+        """Compile (or load) every function of the step: one tick of this side (call it on
+        a throwaway side) and `run` with no tick to run."""
+        from hil.nodes.compiled_io import R_DONE, idle_head
+
+        self.sample_frames()
+        self.advance()
+        self.latch(gate_command)
+        if self.native_run(*idle_head(), *self.native_tail()) != R_DONE:  # K = K_END = 0
+            raise RuntimeError("PlantStep.warm_up: the compiled loop did not return at once")
+
     def native_tail(self) -> tuple:
         """The arguments of the generated `run` after the I/O ones (hil.nodes.compiled_io)."""
         s, p, sent = self.side, self.side.plant, self.sent
@@ -668,7 +694,7 @@ class PlantStep(_Recording):
                       s.sample_buf, sent.ticks, sent.can_ids, sent.lengths, sent.data)
         self.k += 1
         if self.link[P_ROW_N] == len(self.sink.buffer) or self.link[P_SENT_N] == len(sent.ticks):
-            self.flush()
+            self.flush(room=1)
 
     def latch(self, data) -> int:
         """GateCommand(k - 1) for tick k: LATCHED, BAD_CRC or STALE, as PlantSide.latch."""

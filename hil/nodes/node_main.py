@@ -12,7 +12,9 @@ for the firmware its ISR timing record `firmware.timing.npy`, and, when asked
 from __future__ import annotations
 
 import json
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -21,11 +23,13 @@ from hil.bus.transport import open_bus
 from hil.drives import firmware_for
 from hil.faults import FaultPlan
 from hil.nodes.bus_nodes import SentFrames, StageProfile, firmware_loop, plant_loop
+from hil.nodes.compiled_steps import FirmwareStep, PlantStep
 from hil.nodes.firmware_side import FirmwareSide
 from hil.nodes.inprocess import board_config
 from hil.nodes.plant_side import PlantSide
 from hil.nodes.sink import RowSink
 from hil.timing import OverrunPolicy
+from hil.wire import frames
 
 
 def _firmware_side(scenario) -> FirmwareSide:
@@ -35,12 +39,45 @@ def _firmware_side(scenario) -> FirmwareSide:
 
 
 def warm_up(scenario) -> None:
-    """One tick through both sides on throwaway state: compiles (or loads) every kernel."""
+    """One tick through both sides on throwaway state, in Python and through the compiled
+    steps and loops (hil.nodes.compiled_steps) where the run can use them: compiles (or
+    loads) every kernel before the first real frame, not during it."""
     plant = PlantSide(scenario)
     fw = _firmware_side(scenario)
     fw.plant_sample(plant.sample())
     plant.advance()
     plant.latch(fw.gate_buf)
+    with tempfile.TemporaryDirectory(prefix="hil-warm-up-") as tmp:
+        if FirmwareStep.unsupported(fw) is None:
+            step = FirmwareStep(fw, RowSink(tmp, "fw", fw.firmware.probe_names), SentFrames(tmp, "fw"),
+                                wait_command=False, latest_only=True)
+            step.step(frames.PLANT_SAMPLE_ID, plant.sample_frames()[0].copy())
+            step.warm_up()
+        if PlantStep.unsupported(plant) is None:
+            PlantStep(plant, RowSink(tmp, "plant", plant.signal_names),
+                      SentFrames(tmp, "plant")).warm_up(fw.gate_buf.copy())
+
+
+RT_PRIORITY = 50  # SCHED_FIFO priority of a real-time node (HIL_RT_PRIORITY; 0: do not ask)
+
+
+def realtime_scheduling() -> str:
+    """Ask for SCHED_FIFO for this node's process (a real-time run): a woken node then
+    preempts whatever else runs on its core (the host, other jobs) instead of waiting
+    for its turn. Granted to root or CAP_SYS_NICE; else the run goes on as it is. The
+    kernel's RT throttling (sched_rt_runtime_us) still leaves the others their share.
+    Returns what the node got, for its stats."""
+    try:
+        priority = int(os.environ.get("HIL_RT_PRIORITY", RT_PRIORITY))
+    except ValueError:
+        return "SCHED_OTHER (HIL_RT_PRIORITY is not an integer)"
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return "SCHED_OTHER"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        return f"SCHED_OTHER (SCHED_FIFO refused: {exc.strerror})"
+    return f"SCHED_FIFO {priority}"
 
 
 def _ready(say_ready: bool, on_ready=None) -> None:
@@ -61,6 +98,7 @@ def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = F
     sink = RowSink(parts, "plant", side.signal_names)
     sent = SentFrames(parts, "plant")
     stages = StageProfile() if profile else None
+    scheduling = realtime_scheduling() if realtime else None
     bus, _ = open_bus(bus_spec)
     try:
         _ready(ready_line, on_ready)
@@ -74,6 +112,8 @@ def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = F
         _write_profile(parts, "plant", stages)
         facts = {"gate_crc_errors": side.bad_gate_crc, "stale_gates": side.stale_gates,
                  "duplicate_gates": side.duplicate_gates, "faults": side.plan.record()}
+        if scheduling:
+            facts["scheduling"] = scheduling
         _write_stats(parts, "plant", facts, locals().get("stats"))
     return facts
 
@@ -91,6 +131,7 @@ def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool 
     if realtime:
         timing_cfg = scenario.section("timing")
         policy = OverrunPolicy(side.firmware.isrs, timing_cfg["overrun_policy"], timing_cfg["grace_ticks"])
+    scheduling = realtime_scheduling() if realtime else None
     bus, _ = open_bus(bus_spec)
     try:
         _ready(ready_line, on_ready)
@@ -103,6 +144,8 @@ def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool 
         np.save(parts / "firmware.timing.npy", side.timing)
         _write_profile(parts, "firmware", stages)
         facts = {"overrun_policy": policy.as_dict()} if policy else {}
+        if scheduling:
+            facts["scheduling"] = scheduling
         facts.update(side.protection_counters())
         _write_stats(parts, "firmware", facts, locals().get("stats"))
     return {}
