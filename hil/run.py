@@ -11,6 +11,7 @@ run within a second or two with a NodeError naming it; what was recorded is kept
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -58,6 +59,7 @@ class _Node:
         self.proc: subprocess.Popen | None = None
         self.thread: threading.Thread | None = None
         self.error: str | None = None
+        self.stderr_head = b""  # what the node wrote to stderr while the host waited for it
 
     def died(self) -> str | None:
         if self.proc is not None:
@@ -75,7 +77,7 @@ class _Node:
 
     def _stderr_line(self) -> str:
         try:
-            err = self.proc.stderr.read().decode(errors="replace").strip().splitlines()
+            err = (self.stderr_head + self.proc.stderr.read()).decode(errors="replace").strip().splitlines()
         except Exception:
             return ""
         return err[-1] if err else ""
@@ -124,9 +126,16 @@ def _await_ready(node: _Node, timeout: float) -> None:
 
     sel = selectors.DefaultSelector()
     sel.register(node.proc.stdout, selectors.EVENT_READ)
+    sel.register(node.proc.stderr, selectors.EVENT_READ)
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if sel.select(0.2):
+        for key, _events in sel.select(0.2):
+            if key.fileobj is node.proc.stderr:  # drained, or a long traceback would block the node
+                chunk = os.read(node.proc.stderr.fileno(), 65536)
+                node.stderr_head = (node.stderr_head + chunk)[-65536:]
+                if not chunk:
+                    sel.unregister(node.proc.stderr)
+                continue
             line = node.proc.stdout.readline()
             if line.strip() == b"ready":
                 return

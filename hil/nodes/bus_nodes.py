@@ -384,7 +384,8 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
                   realtime: bool = False, timeout: float = 10.0,
                   stop: threading.Event | None = None, after_tick=None,
                   sent: SentFrames | None = None, newest_only: bool = False,
-                  profile: StageProfile | None = None, compiled: bool = True) -> NodeStats:
+                  profile: StageProfile | None = None, compiled: bool = True,
+                  tick_period: float | None = None) -> NodeStats:
     """Answer PlantSamples with GateCommands until tick `ticks - 1` (0: for ever).
 
     `newest_only` (real time): of the PlantSamples queued, run the newest only, as a drive
@@ -398,10 +399,12 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
     `profile`, if given, accumulates where the loop's time goes from the first frame on
     (see StageProfile). `compiled`: where it can (no bus faults, not newest_only, a node
     that logs what it sends), each frame is handled by one compiled call
-    (hil.nodes.compiled_steps.FirmwareStep: the same results and recordings)."""
+    (hil.nodes.compiled_steps.FirmwareStep: the same results and recordings);
+    `tick_period` [s] lets a real-time compiled loop sleep until the next sample is due."""
     if compiled and sent is not None and FirmwareStep.unsupported(side, newest_only) is None:
         return _firmware_loop_compiled(bus, side, ticks, sink, realtime=realtime, timeout=timeout,
-                                       stop=stop, after_tick=after_tick, sent=sent, profile=profile)
+                                       stop=stop, after_tick=after_tick, sent=sent, profile=profile,
+                                       tick_period=tick_period)
     stats = NodeStats()
     io = FrameIO(bus)
     send, recv = io.send, io.recv
@@ -492,7 +495,7 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
 
 def _firmware_loop_compiled(bus, side: FirmwareSide, ticks: int, sink: RowSink, *, realtime: bool,
                             timeout: float, stop, after_tick, sent: SentFrames,
-                            profile: StageProfile | None) -> NodeStats:
+                            profile: StageProfile | None, tick_period: float | None) -> NodeStats:
     """firmware_loop through a FirmwareStep: on the local bus with its I/O compiled too
     (hil.nodes.compiled_io.run_firmware), else receive, one compiled call, send."""
     stats = NodeStats()
@@ -514,7 +517,8 @@ def _firmware_loop_compiled(bus, side: FirmwareSide, ticks: int, sink: RowSink, 
         if NativeLink.available(bus):
             step.step = handle  # (not timed: the compiled loop profiles itself)
             run_firmware(bus, step, ticks, timeout=timeout, stop=stop, after_tick=after_tick,
-                         stats=stats, send=io.send, profile=profile)
+                         stats=stats, send=io.send, profile=profile,
+                         tick_period=tick_period if realtime else None)
         else:
             while True:  # until the last tick ran (ticks > 0), or for ever
                 if stop is not None and stop.is_set():

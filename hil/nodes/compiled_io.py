@@ -41,8 +41,9 @@ from hil.wire import frames
  IO_MISSED, IO_DEADLINE_NS, IO_WAIT_NS, IO_WAKE_NS, IO_INJECT,
  # the stage profile (IO_PROFILE set): [ns] per stage since IO_P_FIRST_NS, see `lap`
  IO_PROFILE, IO_P_FIRST_NS, IO_P_LAST_NS, IO_P_RECEIVE, IO_P_WAITING, IO_P_DECODE, IO_P_SEND,
- IO_P_PLANT) = range(37)
-IO_SIZE = 37
+ IO_P_PLANT,
+ IO_NEXT_NS) = range(38)  # [ns] real-time firmware: when the next PlantSample is due (0: unknown)
+IO_SIZE = 38
 
 (R_DONE, R_IDLE, R_FLUSH, R_SEND, R_SLEEP, R_GAP, R_TICK, R_INJECTED, R_FOREIGN,
  R_ERROR) = range(10)
@@ -160,15 +161,21 @@ def _report_profile(io, profile, isr_ns: int = 0) -> None:
 
 
 def run_firmware(bus, step, ticks: int, *, timeout: float, stop, after_tick, stats, send,
-                 profile=None) -> None:
+                 profile=None, tick_period: float | None = None) -> None:
     """firmware_loop's run through the generated `run` (see the module docstring);
-    `profile` (a StageProfile) gets its stages from the first PlantSample on."""
+    `profile` (a StageProfile) gets its stages from the first PlantSample on.
+    `tick_period` [s], in real time: the loop sleeps until SLEEP_MARGIN_NS before the
+    next PlantSample is due and spins from there (a sleeping virtual CPU takes tens of
+    microseconds to wake for a datagram, a timer set early absorbs it)."""
     from firmware.scheduler import T_SUM
 
     link = NativeLink(bus, (frames.GATE_COMMAND_ID, frames.DRIVE_STATUS_ID))
     side, io = step.side, link.io
     io[IO_LAST] = ticks - 1 if ticks > 0 else -1
     io[IO_EVERY_TICK] = int(after_tick is not None)
+    if tick_period:
+        io[IO_REALTIME] = 1
+        io[IO_TS_NS] = int(round(tick_period * 1e9))
     _profiled(io, profile)
     isr_before = int(side.timing[:, T_SUM].sum())
     tail = step.native_tail()

@@ -177,18 +177,22 @@ Do not edit: regenerated whenever a source it depends on changes (hash {digest})
 from numba import njit
 
 from hil.nodes.compiled_io import (
-    IO_P_DECODE, IO_P_FIRST_NS, IO_P_LAST_NS, IO_P_SEND, IO_P_WAITING, IO_PROFILE,
+    IO_P_DECODE, IO_P_FIRST_NS, IO_P_LAST_NS, IO_P_RECEIVE, IO_P_SEND, IO_P_WAITING, IO_PROFILE,
 )
 from hil.nodes.compiled_steps import (
     F_GAP_TO, F_HELD_LEN, F_LAST_TICK, F_ROWS, F_ROW_N, F_SENT_N, F_STALE, F_STATUS_ALIVE,
     F_WAIT_COMMAND, F_WIDTH, GAP, NOTHING, OTHER, RAN, STATUS, keep_command, latch_command,
     lap, log_frame, receive_lap, sample_tick,
 )
-from hil.bus.native import DATA_OFFSET, FD_BRS, fan_out, frame_of, poll_in, put_datagram
+from hil.bus.native import (
+    DATA_OFFSET, EAGAIN, FD_BRS, clock_ns, fan_out, frame_of, poll_in, put_datagram,
+    recv_nowait, sleep_until_ns,
+)
 from hil.nodes.compiled_io import (
     IO_CAN_ID, IO_ERRNO, IO_EVERY_TICK, IO_IDLE_MS, IO_INJECT, IO_LAST, IO_LENGTH, IO_PEER,
     IO_RX_FD, IO_SAMPLED, IO_SEEN, IO_SPIN_NS, IO_STATUS, IO_TICKED, IO_TICKS, IO_TOKEN,
-    IO_UNKNOWN, R_DONE, R_ERROR, R_FLUSH, R_FOREIGN, R_GAP, R_IDLE, R_INJECTED, R_SEND, R_TICK,
+    IO_UNKNOWN, IO_NEXT_NS, IO_REALTIME, IO_TS_NS, R_DONE, R_ERROR, R_FLUSH, R_FOREIGN, R_GAP,
+    R_IDLE, R_INJECTED, R_SEND, R_TICK, SLEEP_MARGIN_NS,
 )
 from hil.nodes.firmware_side import _emit, _load_sample
 from hil.wire.frames import (
@@ -280,7 +284,17 @@ def run(io, rxbuf, txbuf, peer_fds, accepts, generation,
             io[IO_INJECT] = 0
             return R_INJECTED
         else:
-            n = receive_lap(io, rxbuf, io[IO_SPIN_NS])
+            n = recv_nowait(io[IO_RX_FD], rxbuf)
+            if n != -EAGAIN:  # one was queued
+                lap(io, IO_P_RECEIVE)
+            else:
+                spin = io[IO_SPIN_NS]
+                if io[IO_NEXT_NS]:  # real time: sleep to just before the next PlantSample is due
+                    wake = io[IO_NEXT_NS] - SLEEP_MARGIN_NS
+                    if wake > clock_ns():
+                        sleep_until_ns(wake)
+                    spin += SLEEP_MARGIN_NS
+                n = receive_lap(io, rxbuf, spin)
         if n == 0:
             n = poll_in(io[IO_RX_FD], io[IO_IDLE_MS])
             lap(io, IO_P_WAITING)
@@ -302,6 +316,8 @@ def run(io, rxbuf, txbuf, peer_fds, accepts, generation,
             continue
         if can_id == PLANT_SAMPLE_ID:
             io[IO_SAMPLED] = 1
+            if io[IO_REALTIME]:  # a timer wakes a sleeping core sooner than a datagram does
+                io[IO_NEXT_NS] = clock_ns() + io[IO_TS_NS]
             if io[IO_PROFILE] and io[IO_P_FIRST_NS] == 0:  # the profile starts with the first sample
                 io[IO_P_FIRST_NS] = io[IO_P_LAST_NS]
         out = step(can_id, rxbuf[DATA_OFFSET:DATA_OFFSET + length], length,

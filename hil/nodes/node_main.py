@@ -11,6 +11,8 @@ for the firmware its ISR timing record `firmware.timing.npy`, and, when asked
 """
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import os
 import sys
@@ -80,6 +82,24 @@ def realtime_scheduling() -> str:
     return f"SCHED_FIFO {priority}"
 
 
+@contextlib.contextmanager
+def no_gc_pauses():
+    """The cyclic garbage collector off for a node's loop (what it allocates per tick is
+    freed by reference counting; a collection would stall a tick for tens of
+    microseconds), and what was built before it frozen out of later collections. For a
+    node that is a process of its own: the switch is process-wide."""
+    gc.collect()
+    gc.freeze()
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+        gc.unfreeze()
+
+
 def _ready(say_ready: bool, on_ready=None) -> None:
     """Tell the parent the node listens: a 'ready' line (process) or a callback (thread)."""
     if say_ready:
@@ -102,9 +122,10 @@ def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = F
     bus, _ = open_bus(bus_spec)
     try:
         _ready(ready_line, on_ready)
-        stats = plant_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout,
-                           start_on_command=start_on_command, stop=stop, sent=sent,
-                           profile=stages)
+        with no_gc_pauses() if ready_line else contextlib.nullcontext():  # a process of its own
+            stats = plant_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout,
+                               start_on_command=start_on_command, stop=stop, sent=sent,
+                               profile=stages)
     finally:
         sink.close()
         sent.close()
@@ -135,8 +156,10 @@ def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool 
     bus, _ = open_bus(bus_spec)
     try:
         _ready(ready_line, on_ready)
-        stats = firmware_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout, stop=stop,
-                              after_tick=policy, sent=sent, profile=stages)
+        with no_gc_pauses() if ready_line else contextlib.nullcontext():  # a process of its own
+            stats = firmware_loop(bus, side, ticks, sink, realtime=realtime, timeout=timeout,
+                                  stop=stop, after_tick=policy, sent=sent, profile=stages,
+                                  tick_period=scenario.tick)
     finally:
         sink.close()
         sent.close()
