@@ -483,16 +483,22 @@ def closing_note(res: dict) -> str:
                          f"in its frame handling, {fw['send']:.0f} us sending, {fw['waiting']:.0f} us "
                          f"waiting. The two nodes' own work adds up to {own:.0f} us on the critical "
                          f"path; the remaining {max(0.0, pl['total'] - own):.0f} us are wake-ups "
-                         "(the datagram's way from one process to the other) and other processes "
-                         "competing for 2 cores. What closes the gap: the firmware side's per-tick "
-                         "Python (decode) in one compiled call, fewer syscalls per frame.")
+                         "(the datagram's way from one process to the other, a sleeping virtual "
+                         "CPU's wake-up) and other processes competing for 2 cores: each node's "
+                         "loop is compiled and moves its datagrams itself, so what is left is "
+                         "the scheduler's, not the code's (two spinning nodes on two cores "
+                         "answer within microseconds; a third busy process puts one of them "
+                         "behind it).")
         elif t.startswith("--realtime"):
             per_tick = res["breakdown"]["plant"]["total"]
             why = (f"the lock-step exchange itself takes {per_tick:.0f} us per tick, more than "
                    "the 100 us period, so nearly every GateCommand is late: real time at 1.0x "
                    "needs the lock-step run at >= ~1.5x first" if per_tick > 100.0 else
-                   "ticks whose exchange took longer than the period (scheduling hiccups "
-                   "of a shared 2-core machine)")
+                   "the exchange takes about 10 us of a tick's 100 (nodes compiled, SCHED_FIFO "
+                   "where allowed, the plant and the firmware woken by timers 40 us early): "
+                   "the misses are ticks on which a node was held up for most of a period "
+                   "(a timer that woke late, the virtual CPU not running, other processes on "
+                   "2 cores); on this machine they come in bursts about every 10 ms")
             notes.append(f"{t}: {100 * c['value']:.3f} % missed: {why}.")
         elif t.startswith("hil run"):
             notes.append(f"{t}: {c['value']:.2f} s: interpreter start, imports and numba cache "
