@@ -237,3 +237,34 @@ def test_a_send_the_compiled_fan_out_hands_back_is_finished_by_the_bus():
     finally:
         sender.shutdown()
         slow.shutdown()
+
+
+def test_a_real_time_node_asks_for_sched_fifo_and_says_what_it_got():
+    """In a process of its own (the test's own scheduling stays as it is)."""
+    import os
+    import subprocess
+    import sys
+
+    code = "from hil.nodes.node_main import realtime_scheduling as r; import os; print(r()); print(os.sched_getscheduler(0))"
+    def ask(value):
+        env = dict(os.environ, HIL_RT_PRIORITY=value)
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+        return out.stdout.split("\n")[:2]
+    got, policy = ask("7")
+    if got.startswith("SCHED_FIFO"):
+        assert got == "SCHED_FIFO 7" and int(policy) == os.SCHED_FIFO
+    else:
+        assert got.startswith("SCHED_OTHER (SCHED_FIFO refused: ") and int(policy) == os.SCHED_OTHER
+    assert ask("0") == ["SCHED_OTHER", str(os.SCHED_OTHER)]
+    assert ask("high")[0] == "SCHED_OTHER (HIL_RT_PRIORITY is not an integer)"
+
+
+def test_a_node_loop_runs_without_gc_pauses_and_restores_the_collector():
+    import gc
+
+    from hil.nodes.node_main import no_gc_pauses
+
+    assert gc.isenabled()
+    with no_gc_pauses():
+        assert not gc.isenabled() and gc.get_freeze_count() > 0
+    assert gc.isenabled() and gc.get_freeze_count() == 0

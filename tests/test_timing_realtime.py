@@ -53,6 +53,9 @@ def test_slow_isr_overruns_and_missed_gate_commands_are_reported(tmp_path):
     plant = report["run"]["nodes"]["plant"]
     assert plant["missed_deadlines"] >= 1
     assert timing["missed_gate_commands"] == plant["missed_deadlines"]
+    # each real-time node says how it was scheduled (SCHED_FIFO where the system allows it)
+    for role in ("plant", "firmware"):
+        assert report["run"]["nodes"][role]["scheduling"].startswith(("SCHED_FIFO", "SCHED_OTHER"))
     # the default policy counts them all, from the first slow tick on
     policy = timing["overrun_policy"]
     assert policy["policy"] == "count" and policy["stopped_at_tick"] is None
