@@ -16,7 +16,6 @@ import threading
 
 import can
 import numpy as np
-import pytest
 
 from hil.bus.local import DATAGRAM, LocalBus
 from hil.bus.native import frame_of, put_datagram

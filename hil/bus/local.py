@@ -600,21 +600,26 @@ class LocalBus(BusABC):
                 peers = self._peers
                 if len(peers) > 1 and self._heard_suffix and not peers[0][0].endswith(self._heard_suffix):
                     self._answer_first(peers)
-                peer_filters = self._peer_filters
-                for name, sock in peers:
-                    if peer_filters:
-                        filters = peer_filters.get(name)
-                        if filters is not None and not _accepts(filters, can_id):
-                            continue  # it does not listen to this ID: never queued for it
-                    try:
-                        sock.send(datagram, socket.MSG_DONTWAIT)
-                    except BlockingIOError:
-                        self._send_blocking(name, sock, datagram, deadline, timeout)
-                    except (ConnectionRefusedError, ConnectionResetError, BrokenPipeError):
-                        self._drop_peer(name, sock, deadline)
+                self._serve(peers, datagram, can_id, deadline, timeout)
             finally:
                 if self.total_order:
                     self._release_channel()
+
+    def _serve(self, peers: list, datagram: bytes, can_id: int, deadline: Optional[float],
+               timeout: Optional[float]) -> None:
+        """The datagram to each of `peers` that listens to can_id (the fan-out's body)."""
+        peer_filters = self._peer_filters
+        for name, sock in peers:
+            if peer_filters:
+                filters = peer_filters.get(name)
+                if filters is not None and not _accepts(filters, can_id):
+                    continue  # it does not listen to this ID: never queued for it
+            try:
+                sock.send(datagram, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                self._send_blocking(name, sock, datagram, deadline, timeout)
+            except (ConnectionRefusedError, ConnectionResetError, BrokenPipeError):
+                self._drop_peer(name, sock, deadline)
 
     def _answer_first(self, peers: list) -> None:
         """Move the node we last heard from to the front of the fan-out.
@@ -750,7 +755,7 @@ class LocalBus(BusABC):
     # ---------------------------------------------------------------- compiled loops
 
     def native_view(self, can_ids) -> Optional[dict]:
-        """What a compiled node loop (hil.nodes.compiled_loops) needs to move datagrams
+        """What a compiled node loop (hil.nodes.compiled_io) needs to move datagrams
         itself, or None when this node cannot hand its I/O over (total_order, its own
         receive filters, a classic bus). Frames waiting in the backlog (drained while a
         send waited) are the loop's to take first (`_backlog`, oldest first).
@@ -795,16 +800,7 @@ class LocalBus(BusABC):
             return
         deadline = None if timeout is None else time.monotonic() + max(0.0, float(timeout))
         with self._tx_lock:
-            for name, sock in list(self._peers)[start:]:
-                filters = self._peer_filters.get(name)
-                if filters is not None and not _accepts(filters, can_id):
-                    continue
-                try:
-                    sock.send(data, socket.MSG_DONTWAIT)
-                except BlockingIOError:
-                    self._send_blocking(name, sock, data, deadline, timeout)
-                except (ConnectionRefusedError, ConnectionResetError, BrokenPipeError):
-                    self._drop_peer(name, sock, deadline)
+            self._serve(list(self._peers)[start:], data, can_id, deadline, timeout)
 
     # ---------------------------------------------------------------- receive
 

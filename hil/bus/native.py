@@ -1,6 +1,6 @@
 """The local bus's datagram I/O from numba nopython code: libc calls and the datagram layout.
 
-A compiled node loop (hil.nodes.compiled_loops) receives and sends the local bus's
+A compiled node loop (hil.nodes.compiled_io) receives and sends the local bus's
 datagrams (hil.bus.local: a 16-byte header, then SocketCAN's canfd_frame) itself, so a
 lock-step tick costs no Python call at all. The libc functions (`recv`, `send`, `poll`,
 `sched_yield`, `clock_gettime`, `__errno_location`) are called by symbol name from LLVM

@@ -438,9 +438,7 @@ def firmware_loop(bus: can.BusABC, side: FirmwareSide, ticks: int, sink: RowSink
             break
         frame = recv(0.1)
         if frame is None:
-            if sampled and clock() - last_frame > timeout and ticks > 0:
-                raise NodeError(f"firmware: no frame from the plant or the host for {timeout:g} s "
-                                f"(at tick {stats.ticks})")
+            check_silence(sampled, last_frame, timeout, ticks, stats.ticks)
             continue
         last_frame = clock()
         can_id, data = frame
@@ -525,9 +523,7 @@ def _firmware_loop_compiled(bus, side: FirmwareSide, ticks: int, sink: RowSink, 
                     break
                 frame = recv(0.1)
                 if frame is None:
-                    if sampled and clock() - last_frame > timeout and ticks > 0:
-                        raise NodeError(f"firmware: no frame from the plant or the host for {timeout:g} s "
-                                        f"(at tick {stats.ticks})")
+                    check_silence(sampled, last_frame, timeout, ticks, stats.ticks)
                     continue
                 last_frame = clock()
                 can_id, data = frame
@@ -554,6 +550,15 @@ def _firmware_loop_compiled(bus, side: FirmwareSide, ticks: int, sink: RowSink, 
     sink.close()
     sent.close()
     return stats
+
+
+def check_silence(sampled: bool, last_frame: float, timeout: float, ticks: int, at_tick: int) -> None:
+    """The firmware's silence rule: once the first PlantSample came (before it the plant
+    may still be starting: a cold numba cache takes 20 s and more), `timeout` s without
+    any frame end a run that has a last tick. `last_frame`: perf_counter of the last one."""
+    if sampled and ticks > 0 and time.perf_counter() - last_frame > timeout:
+        raise NodeError(f"firmware: no frame from the plant or the host for {timeout:g} s "
+                        f"(at tick {at_tick})")
 
 
 def _discard(_row) -> None:

@@ -168,6 +168,7 @@ def run_firmware(bus, step, ticks: int, *, timeout: float, stop, after_tick, sta
     next PlantSample is due and spins from there (a sleeping virtual CPU takes tens of
     microseconds to wake for a datagram, a timer set early absorbs it)."""
     from firmware.scheduler import T_SUM
+    from hil.nodes.bus_nodes import check_silence
 
     link = NativeLink(bus, (frames.GATE_COMMAND_ID, frames.DRIVE_STATUS_ID))
     side, io = step.side, link.io
@@ -188,9 +189,8 @@ def run_firmware(bus, step, ticks: int, *, timeout: float, stop, after_tick, sta
             link.inject_backlog()
             code = step.native_run(*link.head, *tail)
             if code == R_IDLE:
-                if io[IO_SAMPLED] and ticks > 0 and clock() - last_frame > timeout:
-                    raise NodeError(f"firmware: no frame from the plant or the host for {timeout:g} s "
-                                    f"(at tick {stats.ticks + int(io[IO_TICKS])})")
+                check_silence(bool(io[IO_SAMPLED]), last_frame, timeout, ticks,
+                              stats.ticks + int(io[IO_TICKS]))
                 continue
             last_frame = clock()
             if code == R_FLUSH:
