@@ -15,6 +15,8 @@ local bus, over SocketCAN where the kernel has it; warm and cold numba caches), 
     bus            lock-step real-time factor over the local bus (plant node loop time)
     socketcan      the same over SocketCAN, or why not
     realtime       missed-deadline rate of a --realtime run
+    jitter         how often the machine stalls a running loop (gaps > 20 us between two
+                   clock reads, per second): the floor under the real-time figure
     first_tick     `hil run` start -> first tick [s], warm and cold numba cache
     memory         peak resident memory [MB] of the host and of the largest node, short
                    and long run (growth with run length)
@@ -240,6 +242,25 @@ def bench_realtime(duration: float) -> dict:
             "plant_wall_s": r["plant_wall_s"]}
 
 
+def bench_jitter(seconds: float) -> dict:
+    """How often this machine takes the CPU away from a running process: a compiled loop
+    that only reads CLOCK_MONOTONIC, on one core, records every gap longer than
+    spin_probe.GAP_NS (20 us) between two reads (interrupts, the hypervisor, other processes). A
+    real-time tick of 100 us misses its deadline when a node loses most of a period at
+    the wrong moment: this is the floor the --realtime figure sits on."""
+    from hil.nodes.spin_probe import GAP_NS, stalls
+
+    gaps = np.zeros((200_000, 2), dtype=np.int64)
+    stalls(1_000_000, gaps)  # compile or load
+    n = int(stalls(int(seconds * 1e9), gaps))
+    g = gaps[:n, 1] / 1000.0  # [us]
+    return {"seconds": seconds, "gap_us": GAP_NS / 1000, "stalls_per_s": n / seconds,
+            "stolen_fraction": float(g.sum() * 1e-6 / seconds),
+            "over_50us_per_s": float((g > 50).sum() / seconds),
+            "over_100us_per_s": float((g > 100).sum() / seconds),
+            "p50_us": float(np.median(g)) if n else 0.0, "max_us": float(g.max()) if n else 0.0}
+
+
 def bench_first_tick(cold: bool) -> dict:
     """`hil run` to its first tick: warm (the caches as they are, after one warming run)
     and cold (empty numba and hil caches: everything compiles)."""
@@ -354,6 +375,7 @@ def run_bench(*, quick: bool = False, cold: bool = True, say=lambda line: None) 
     res["breakdown"] = bench_breakdown("srm-loria", 0.05 if quick else 0.5)
     say("bus: --realtime run")
     res["realtime"] = bench_realtime(0.05 if quick else 10.0)
+    res["jitter"] = bench_jitter(0.1 if quick else 2.0)
     say("start-up: first tick (warm" + (", cold" if cold else "") + ")")
     res["first_tick"] = bench_first_tick(cold)
     say("memory")
@@ -432,6 +454,12 @@ def format_table(res: dict) -> str:
     r = res["realtime"]
     add(f"--realtime 1.0x, {r['simulated_s']:g} s: {r['missed_deadlines']} of {r['ticks']} deadlines "
         f"missed ({100 * r['missed_fraction']:.3f} %)")
+    j = res.get("jitter")
+    if j:
+        add(f"machine jitter (a bare compiled loop on one core, {j['seconds']:g} s): "
+            f"{j['stalls_per_s']:.0f} stalls > {j['gap_us']:.0f} us per second, "
+            f"{j['over_50us_per_s']:.0f} > 50 us, {j['over_100us_per_s']:.0f} > 100 us, "
+            f"longest {j['max_us']:.0f} us, {100 * j['stolen_fraction']:.1f} % of the time")
     f = res["first_tick"]
     cold = "not measured" if f["cold_s"] is None else f"{f['cold_s']:.2f} s"
     add(f"hil run -> first tick: warm {f['warm_s']:.2f} s, cold numba cache {cold}")
@@ -498,7 +526,12 @@ def closing_note(res: dict) -> str:
                    "where allowed, the plant and the firmware woken by timers 40 us early): "
                    "the misses are ticks on which a node was held up for most of a period "
                    "(a timer that woke late, the virtual CPU not running, other processes on "
-                   "2 cores); on this machine they come in bursts about every 10 ms")
+                   "2 cores)")
+            j = res.get("jitter")
+            if j:
+                why += (f"; a bare compiled loop on one core loses the CPU {j['over_50us_per_s']:.0f} "
+                        f"times a second for more than 50 us ({j['over_100us_per_s']:.0f} for more "
+                        f"than 100 us), and each node stalled that long at the wrong moment is a miss")
             notes.append(f"{t}: {100 * c['value']:.3f} % missed: {why}.")
         elif t.startswith("hil run"):
             notes.append(f"{t}: {c['value']:.2f} s: interpreter start, imports and numba cache "

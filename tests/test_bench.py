@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from hil import bench
@@ -45,6 +46,20 @@ def test_hil_run_wrapper_reports_first_tick_memory_and_realtime():
     assert 0.0 < r["first_tick_s"] < r["process_s"]
     assert r["host_rss_mb"] > 10 and r["node_rss_mb"] > 10
     assert r["missed_deadlines"] is not None and 0 <= r["missed_deadlines"] <= 100
+
+
+def test_the_jitter_probe_records_only_gaps_over_its_threshold_in_order():
+    from hil.nodes.spin_probe import GAP_NS, stalls
+
+    out = np.zeros((10_000, 2), dtype=np.int64)
+    n = stalls(20_000_000, out)  # 20 ms
+    assert 0 <= n < len(out)
+    assert np.all(out[:n, 1] > GAP_NS)  # (offset, length) [ns], every one a real gap
+    assert np.all(np.diff(out[:n, 0]) > 0) and (n == 0 or out[n - 1, 0] < 25_000_000)
+    j = bench.bench_jitter(0.05)
+    assert j["gap_us"] == GAP_NS / 1000 and 0.0 <= j["stolen_fraction"] < 1.0
+    assert j["stalls_per_s"] >= j["over_50us_per_s"] >= j["over_100us_per_s"] >= 0
+    assert j["max_us"] >= j["p50_us"] >= 0
 
 
 def test_checks_and_table_cover_every_target(monkeypatch):
@@ -117,7 +132,7 @@ def test_quick_bench_end_to_end_has_every_figure(capsys):
     assert main(["bench", "--quick", "--no-cold", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     for key in ("isr", "plant", "batch", "targets_batch", "recording", "bus", "socketcan",
-                "breakdown", "realtime", "first_tick", "memory", "checks", "closing_note"):
+                "breakdown", "realtime", "jitter", "first_tick", "memory", "checks", "closing_note"):
         assert key in out, key
     assert {c["target"] for c in out["checks"]} >= {
         "--realtime missed deadlines [fraction]", "hil run to first tick, warm [s]"}
