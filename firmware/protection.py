@@ -161,7 +161,7 @@ def _count_error(counter, bad):
     return counter
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")   # into each tick: 21 words of arguments a call
 def check_inputs(inputs, state, params):
     """Before the ISRs of a tick: count link errors and gaps, check the samples' limits."""
     inp = inputs[0]

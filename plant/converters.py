@@ -89,7 +89,9 @@ def _duty(cmp, counts):
     return d
 
 
-@njit(cache=True)
+# The schedules are inlined into the motor kernels' `step` (once a tick): a call would
+# pass their tuples through the stack.
+@njit(cache=True, inline="always")
 def _bridge_phase(cmp, mode, counts, vdc, ts):
     """(a, b, v_in, v_out) of one asymmetric half-bridge phase."""
     if (mode & GATE_ENABLE) == 0:
@@ -114,7 +116,7 @@ def _bridge_phase(cmp, mode, counts, vdc, ts):
     return 0.0, 0.0, -vdc, -vdc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def bridge_schedule(gate, p, ts):
     """Asymmetric half-bridge: (a, b, v_in, v_out), each a 3-tuple, phase voltages [V]."""
     counts = p[L.P_COUNTS]
@@ -126,7 +128,7 @@ def bridge_schedule(gate, p, ts):
     return (a0, a1, a2), (b0, b1, b2), (i0, i1, i2), (o0, o1, o2)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _leg(cmp, kind, counts, vdc, ts):
     if kind == KIND_PWM:
         d = _duty(cmp, counts)
@@ -135,7 +137,7 @@ def _leg(cmp, kind, counts, vdc, ts):
     return 0.0, 0.0, level, level
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def inverter_schedule(gate, p, ts):
     """Two-level inverter: (a, b, v_in, v_out, diodes), leg voltages [V].
 

@@ -11,10 +11,14 @@ of the sub-step continues from there with the phase held at zero.
 numba cannot cache a function that takes another jitted function as an argument, so the
 derivative stays in each motor module; this module holds the pieces that do not need it:
 the RK4 arithmetic on fixed-size tuples (the hot path allocates nothing: the state lives
-in registers as an 8-tuple), the sub-step count, the Illinois root-find update, and
+in registers as an 8-tuple), the sub-step count, the Illinois root-find update,
 `rotate`, which carries the cosine and sine of an angle through the RK4 stages and
 sub-steps by small rotations, so that a motor kernel evaluates math.cos/math.sin once per
-tick rather than in every derivative (the trigonometric calls were most of its cost).
+tick rather than in every derivative (the trigonometric calls were most of its cost), and
+`decay_factors`, the exponentials of an exponential (Lawson) RK4 step: for a state q with
+q' = -a q + b + R(t, q), a and b frozen at the step start, RK4 applied to the variation of
+constants of the frozen part solves that part exactly (a plain R-L circuit, R = 0, has no
+truncation error at all) and leaves RK4 only the small rest R (`plant.srm._exp_rk4`).
 """
 import math
 
@@ -105,3 +109,40 @@ def rotate(c, s, delta):
         cd = math.cos(delta)
         sd = math.sin(delta)
     return c * cd - s * sd, s * cd + c * sd
+
+
+PHI_SERIES_MAX = 0.2  # [1] up to this |x| `decay_factors` sums phi1(x) from its series
+# 1/(k+1)! for k = 0..11: phi1(x) = (e^x - 1)/x = sum x^k/(k+1)! (truncation < 1e-18 below 0.2)
+_PHI1 = tuple(1.0 / math.factorial(k + 1) for k in range(12))
+
+
+@njit(cache=True)
+def decay_factors(a, h):
+    """(E(h/2), G(h/2), E(h), G(h)) of a decay rate a [1/s] over a step of h [s].
+
+    E(t) = exp(-a t) and G(t) = (1 - exp(-a t))/a (= t at a = 0), so that E(t) q + G(t) b
+    solves q' = -a q + b exactly. G(t) = t phi1(-a t) is summed from phi1's series near 0
+    (no cancellation, no libm call); a = 0 gives (1, h/2, 1, h): the classic RK4 weights.
+    """
+    if a == 0.0:
+        return 1.0, 0.5 * h, 1.0, h
+    x = -0.5 * a * h
+    if abs(x) < PHI_SERIES_MAX:
+        c = _PHI1
+        f = c[11]
+        f = f * x + c[10]
+        f = f * x + c[9]
+        f = f * x + c[8]
+        f = f * x + c[7]
+        f = f * x + c[6]
+        f = f * x + c[5]
+        f = f * x + c[4]
+        f = f * x + c[3]
+        f = f * x + c[2]
+        f = f * x + c[1]
+        f = f * x + c[0]
+    else:
+        f = math.expm1(x) / x
+    e = 1.0 + x * f                     # exp(-a h/2)
+    g = 0.5 * h * f                     # G(h/2)
+    return e, g, e * e, g * (e + 1.0)   # phi1(2x) = phi1(x) (e^x + 1)/2

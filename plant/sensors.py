@@ -157,7 +157,9 @@ def _code(value, top):
     return int(c)
 
 
-@njit(cache=True)
+# inlined into the compiled loops that call it once a tick (a call passes its four arrays
+# as 28 words through the stack)
+@njit(cache=True, inline="always")
 def sample(m, sp, rng, codes):
     """Codes [adc_ia, adc_ib, adc_ic, adc_vdc, encoder_count, status] from m (int32[6])."""
     full = sp[S_FULL]

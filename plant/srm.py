@@ -6,7 +6,8 @@ Model of Loria et al. (papers/srm-loria-pi2d-sensorless.txt), phases j = 1, 2, 3
     K_j(theta) = dL_j/dtheta = n_r l1 sin(n_r theta - (j-1) 2 pi/3)   [H/rad]
 
 - flux_model = "linear", model (3):  L_j di_j/dt = u_j - K_j w i_j - r i_j,
-  T_e = sum 0.5 K_j i_j^2.
+  T_e = sum 0.5 K_j i_j^2. Integrated on the flux linkage psi_j = L_j i_j, for which it reads
+  dpsi_j/dt = u_j - r psi_j/L_j (the motional term K_j w i_j is d(L_j)/dt i_j, inside psi_j).
 - flux_model = "saturating", model (1)-(2), integrated on the flux linkage psi_j:
   dpsi_j/dt = u_j - r i_j with psi_j = psi_s (1 - exp(-i_j f_j(theta))), f_j = L_j/psi_s
   (so dpsi/di at i = 0 is L_j: the small-current limit is the linear model), inverted as
@@ -25,11 +26,20 @@ zero there, and held at zero (its derivative and torque removed) while its volta
 A held phase carries no current, so its terminal voltage, and its share of the mean applied
 voltage output, is 0.
 
-State x = [i_a, i_b, i_c, w_M, theta_M] (currents for both flux models; the saturating
-model converts to flux linkage at the start of a tick and back at its end). The angle
-n_r theta enters only through its cosine and sine: they are computed once per tick and
-carried through every RK4 stage and sub-step by `plant.integrate.rotate` (small exact
-rotations), so a derivative costs no libm call.
+State x = [i_a, i_b, i_c, w_M, theta_M] (currents for both flux models; a tick converts to
+flux linkages at its start and back at its end). The angle n_r theta enters only through
+its cosine and sine: they are computed once per tick and carried through every RK4 stage
+and sub-step by `plant.integrate.rotate` (small exact rotations), so a derivative costs no
+libm call.
+
+Integrators (`_step`): the average model takes the tick in one exponential RK4 step
+(`_exp_rk4`): RK4 on the mechanics and, on each phase flux, dpsi/dt = -a psi + b + R with
+the decay rate a and b frozen at the step start, RK4 on the small rest R only (the R-L part
+exact, `plant.integrate.decay_factors`). That is exact on a locked rotor (a plain R-L
+circuit; classic RK4 needs two 50 us steps for the 1e-8 A of tests/test_plant_mechanics.py)
+and within the solve_ivp bounds of tests/test_plant_srm.py in one step. The switching model
+keeps classic RK4 (`_rk4`) in sub-steps of at most 50 us between the PWM edges: its
+segments are short, the exponential factors would cost more than they save there.
 Kernels (docs/architecture.md "Plant kernels"): `step`, `step_voltages`, `measure`.
 """
 from __future__ import annotations
@@ -42,8 +52,8 @@ from numba import njit
 
 from plant import layout as L
 from plant.converters import bridge_schedule, levels_at, mean_levels, next_edge
-from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, illinois_update, n_substeps,
-                             rk4_combine8, rotate, secant_point)
+from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, decay_factors, illinois_update,
+                             n_substeps, rk4_combine8, rotate, secant_point)
 from plant.mechanics import constants as mechanics_constants
 from plant.mechanics import next_step_time, step_torque
 from plant.mechanics import rates as mechanics_rates
@@ -61,19 +71,21 @@ P_NR = L.MOTOR + 3      # rotor poles
 P_PSIS = L.MOTOR + 4    # [Wb]
 P_FLUX = L.MOTOR + 5    # 0 linear, 1 saturating
 
-# the motor constants as a tuple (`_constants`), what the derivative functions take
-Q_R, Q_L0, Q_L1, Q_NR, Q_PSIS, Q_FLUX, Q_HMAX = range(7)
+# the motor constants as a tuple (`_constants`), what the derivative functions take;
+# Q_EXP is 1.0 where the phases take the exponential step (the average model), else 0.0
+Q_R, Q_L0, Q_L1, Q_NR, Q_PSIS, Q_FLUX, Q_HMAX, Q_EXP = range(8)
 
 # [s] longest RK4 sub-step per converter model (electrical time constants >= 0.5 ms at
-# speed). The average model takes the tick in one step (its period-mean voltage is the
-# larger approximation); the switching model keeps 50 us, which the diode-event case
-# needs to stay within 1e-6 rad/s of solve_ivp (one 100 us step gives 5.7e-6).
-DEFAULT_H_MAX = {"average": 50e-6, "switching": 50e-6}
+# speed). The average model takes the tick in one exponential step (see the module
+# docstring); the switching model keeps classic RK4 and 50 us, which the diode-event case
+# needs to stay within 1e-6 rad/s of solve_ivp (one 100 us step gives 4.6e-6, 1.2e-6 with
+# the exponential step).
+DEFAULT_H_MAX = {"average": 100e-6, "switching": 50e-6}
 
 _COS120 = -0.5
 _SIN120 = math.sqrt(3.0) / 2.0
 _PSI_MARGIN = 1e-12     # psi/psi_s is kept below 1 - this inside RK4 stages
-_EVENT_ZERO = 1e-11     # [A] (or [Wb]) a current this close to zero is at the crossing
+_EVENT_ZERO = 1e-11     # [Wb] a flux linkage this close to zero is at the crossing
 
 
 @dataclass(frozen=True)
@@ -121,9 +133,10 @@ def inductances(p, theta):
 
 @njit(cache=True)
 def _constants(p):
-    """(r, l0, l1, n_r, psi_s, flux model, h_max) of p: scalars by value for the hot path
-    (an array argument costs an atomic reference-count update per call)."""
-    return (p[P_R], p[P_L0], p[P_L1], p[P_NR], p[P_PSIS], p[P_FLUX], p[L.P_HMAX])
+    """(r, l0, l1, n_r, psi_s, flux model, h_max, exponential) of p: scalars by value for
+    the hot path (an array argument costs an atomic reference-count update per call)."""
+    exponential = 1.0 if p[L.P_MODEL] == L.MODEL_AVERAGE else 0.0
+    return (p[P_R], p[P_L0], p[P_L1], p[P_NR], p[P_PSIS], p[P_FLUX], p[L.P_HMAX], exponential)
 
 
 @njit(cache=True)
@@ -168,60 +181,129 @@ def _sat_torque(psi, i, ind, kk, psi_s):
 
 
 @njit(cache=True)
-def _rates(z, cos_a, sin_a, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
-    """Time derivative of z = (q_a, q_b, q_c, w, theta, int T_e, int T_L, 0).
+def _sat_slope(psi, ind, psi_s):
+    """[A/Wb] di/dpsi of a saturating phase: 1/(L (1 - psi/psi_s))."""
+    r = psi / psi_s
+    if r > 1.0 - _PSI_MARGIN:
+        r = 1.0 - _PSI_MARGIN
+    return 1.0 / (ind * (1.0 - r))
 
-    q is the current (linear model) or the flux linkage (saturating model); c0..c2 are 1.0
-    for a conducting phase and 0.0 for a phase held at zero current; cos_a, sin_a are the
-    cosine and sine of n_r z[4]; q the motor's `_constants`, mc the mechanics' constants.
+
+@njit(cache=True, inline="always")
+def _rates(z, cos_a, sin_a, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
+    """(dz/dt, (a_a, a_b, a_c)) of z = (psi_a, psi_b, psi_c, w, theta, int T_e, int T_L, 0):
+    the time derivative and the phases' decay rates a_j = -d(dpsi_j/dt)/dpsi_j [1/s].
+
+    c0..c2 are 1.0 for a conducting phase and 0.0 for a phase held at zero current; cos_a,
+    sin_a are the cosine and sine of n_r z[4]; q the motor's `_constants`, mc the
+    mechanics' constants. Inlined into `_rk4`'s stages (a call would pass some 30 scalars
+    through memory); where only the derivative is used, the rates compile away.
     """
     w = z[3]
     ind, kk = _inductances_cs(q, cos_a, sin_a)
     r = q[Q_R]
     if q[Q_FLUX] == 0.0:
-        i0 = z[0]
-        i1 = z[1]
-        i2 = z[2]
-        d0 = c0 * (u0 - (r + kk[0] * w) * i0) / ind[0]
-        d1 = c1 * (u1 - (r + kk[1] * w) * i1) / ind[1]
-        d2 = c2 * (u2 - (r + kk[2] * w) * i2) / ind[2]
+        inv0 = 1.0 / ind[0]
+        inv1 = 1.0 / ind[1]
+        inv2 = 1.0 / ind[2]
+        i0 = z[0] * inv0
+        i1 = z[1] * inv1
+        i2 = z[2] * inv2
+        a = (c0 * r * inv0, c1 * r * inv1, c2 * r * inv2)
         te = c0 * 0.5 * kk[0] * i0 * i0 + c1 * 0.5 * kk[1] * i1 * i1 + c2 * 0.5 * kk[2] * i2 * i2
     else:
         psi_s = q[Q_PSIS]
         i0 = _sat_current(z[0], ind[0], psi_s)
         i1 = _sat_current(z[1], ind[1], psi_s)
         i2 = _sat_current(z[2], ind[2], psi_s)
-        d0 = c0 * (u0 - r * i0)
-        d1 = c1 * (u1 - r * i1)
-        d2 = c2 * (u2 - r * i2)
+        a = (c0 * r * _sat_slope(z[0], ind[0], psi_s), c1 * r * _sat_slope(z[1], ind[1], psi_s),
+             c2 * r * _sat_slope(z[2], ind[2], psi_s))
         te = (c0 * _sat_torque(z[0], i0, ind[0], kk[0], psi_s)
               + c1 * _sat_torque(z[1], i1, ind[1], kk[1], psi_s)
               + c2 * _sat_torque(z[2], i2, ind[2], kk[2], psi_s))
     dw, dth, tl = mechanics_rates(mc, w, te, steps_part)
-    return (d0, d1, d2, dw, dth, te, tl, 0.0)
+    return (c0 * (u0 - r * i0), c1 * (u1 - r * i1), c2 * (u2 - r * i2), dw, dth, te, tl, 0.0), a
 
 
 @njit(cache=True)
 def _rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
-    """One RK4 step of length h from z; cs = (cos, sin) of n_r z[4].
+    """One classic RK4 step of length h from z; cs = (cos, sin) of n_r z[4].
 
     Returns (z at t + h, (cos, sin) of n_r times its angle)."""
     nr = q[Q_NR]
     c, s = cs
-    k1 = _rates(z, c, s, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
-    c2_, s2_ = rotate(c, s, nr * (0.5 * h) * k1[4])
-    k2 = _rates(axpy8(z, 0.5 * h, k1), c2_, s2_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
-    c3_, s3_ = rotate(c, s, nr * (0.5 * h) * k2[4])
-    k3 = _rates(axpy8(z, 0.5 * h, k2), c3_, s3_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
-    c4_, s4_ = rotate(c, s, nr * h * k3[4])
-    k4 = _rates(axpy8(z, h, k3), c4_, s4_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+    k1 = _rates(z, c, s, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0]
+    c_, s_ = rotate(c, s, nr * (0.5 * h) * k1[4])
+    k2 = _rates(axpy8(z, 0.5 * h, k1), c_, s_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0]
+    c_, s_ = rotate(c, s, nr * (0.5 * h) * k2[4])
+    k3 = _rates(axpy8(z, 0.5 * h, k2), c_, s_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0]
+    c_, s_ = rotate(c, s, nr * h * k3[4])
+    k4 = _rates(axpy8(z, h, k3), c_, s_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0]
     z1 = rk4_combine8(z, h, k1, k2, k3, k4)
     return z1, rotate(c, s, nr * (z1[4] - z[4]))
 
 
 @njit(cache=True)
+def _exp_rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
+    """`_rk4` with the exponential (Lawson) RK4 on the phase fluxes, about the frozen
+    psi' = -a psi + b (a the decay rates at z, b = psi'(z) + a psi; see
+    `plant.integrate.decay_factors` for E and G). Per phase, R = psi' + a psi - b at each
+    stage (R_1 = 0):
+        psi_2 = E(h/2) psi + G(h/2) b,   psi_3 = psi_2 + h/2 R_2,
+        psi_4 = E(h) psi + G(h) b + h E(h/2) R_3,
+        psi(t + h) = E(h) psi + G(h) b + h/6 (2 E(h/2) (R_2 + R_3) + R_4).
+    The rest of z takes classic RK4."""
+    nr = q[Q_NR]
+    hh = 0.5 * h
+    c, s = cs
+    k1, a = _rates(z, c, s, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+    f0 = decay_factors(a[0], h)
+    f1 = decay_factors(a[1], h)
+    f2 = decay_factors(a[2], h)
+    b0 = k1[0] + a[0] * z[0]
+    b1 = k1[1] + a[1] * z[1]
+    b2 = k1[2] + a[2] * z[2]
+    z2 = (f0[0] * z[0] + f0[1] * b0, f1[0] * z[1] + f1[1] * b1, f2[0] * z[2] + f2[1] * b2,
+          z[3] + hh * k1[3], z[4] + hh * k1[4], z[5] + hh * k1[5], z[6] + hh * k1[6], 0.0)
+    c_, s_ = rotate(c, s, nr * hh * k1[4])
+    k2 = _rates(z2, c_, s_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0]
+    r20 = k2[0] + a[0] * z2[0] - b0
+    r21 = k2[1] + a[1] * z2[1] - b1
+    r22 = k2[2] + a[2] * z2[2] - b2
+    z3 = (z2[0] + hh * r20, z2[1] + hh * r21, z2[2] + hh * r22,
+          z[3] + hh * k2[3], z[4] + hh * k2[4], z[5] + hh * k2[5], z[6] + hh * k2[6], 0.0)
+    c_, s_ = rotate(c, s, nr * hh * k2[4])
+    k3 = _rates(z3, c_, s_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0]
+    r30 = k3[0] + a[0] * z3[0] - b0
+    r31 = k3[1] + a[1] * z3[1] - b1
+    r32 = k3[2] + a[2] * z3[2] - b2
+    e0 = f0[2] * z[0] + f0[3] * b0   # the frozen part's solution over the whole step
+    e1 = f1[2] * z[1] + f1[3] * b1
+    e2 = f2[2] * z[2] + f2[3] * b2
+    z4 = (e0 + h * f0[0] * r30, e1 + h * f1[0] * r31, e2 + h * f2[0] * r32,
+          z[3] + h * k3[3], z[4] + h * k3[4], z[5] + h * k3[5], z[6] + h * k3[6], 0.0)
+    c_, s_ = rotate(c, s, nr * h * k3[4])
+    k4 = _rates(z4, c_, s_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0]
+    h6 = h / 6.0
+    m = rk4_combine8(z, h, k1, k2, k3, k4)
+    z1 = (e0 + h6 * (2.0 * f0[0] * (r20 + r30) + k4[0] + a[0] * z4[0] - b0),
+          e1 + h6 * (2.0 * f1[0] * (r21 + r31) + k4[1] + a[1] * z4[1] - b1),
+          e2 + h6 * (2.0 * f2[0] * (r22 + r32) + k4[2] + a[2] * z4[2] - b2),
+          m[3], m[4], m[5], m[6], 0.0)
+    return z1, rotate(c, s, nr * (z1[4] - z[4]))
+
+
+@njit(cache=True, inline="always")   # its callers call the integrators directly
+def _step(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
+    """One integration step: `_exp_rk4` for the average model (q[Q_EXP]), else `_rk4`."""
+    if q[Q_EXP] != 0.0:
+        return _exp_rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+    return _rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+
+
+@njit(cache=True)
 def _with_zero(z, j):
-    """z with phase j's current (or flux) set to exactly zero."""
+    """z with phase j's flux linkage (so its current) set to exactly zero."""
     return (0.0 if j == 0 else z[0], 0.0 if j == 1 else z[1], 0.0 if j == 2 else z[2],
             z[3], z[4], z[5], z[6], z[7])
 
@@ -237,14 +319,14 @@ def _crossing_time(z, cs, h, j, q, mc, u0, u1, u2, c0, c1, c2, steps_part, g_hi)
         if h_hi - h_lo <= ROOT_TOL * h:
             break
         h_new = secant_point(h_lo, g_lo, h_hi, g_hi)
-        g_new = _rk4(z, cs, h_new, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0][j]
+        g_new = _step(z, cs, h_new, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0][j]
         if abs(g_new) <= _EVENT_ZERO:
             return h_new
         h_lo, g_lo, h_hi, g_hi, side = illinois_update(h_lo, g_lo, h_hi, g_hi, h_new, g_new, side)
     return secant_point(h_lo, g_lo, h_hi, g_hi)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")   # one call site, some 30 scalars a call
 def _segment(z, cs, q, mc, u, length, steps_part, acc0, acc1, acc2):
     """Advance z over one segment of constant levels u; acc_j += u_j * conducting time.
 
@@ -259,7 +341,7 @@ def _segment(z, cs, q, mc, u, length, steps_part, acc0, acc1, acc2):
     for _ in range(n):
         remaining = h
         while remaining > 0.0:
-            z1, cs1 = _rk4(z, cs, remaining, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+            z1, cs1 = _step(z, cs, remaining, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
             # the first phase to cross zero within this (rest of a) sub-step, if any
             h_event = remaining
             j_event = -1
@@ -278,7 +360,7 @@ def _segment(z, cs, q, mc, u, length, steps_part, acc0, acc1, acc2):
                 z = z1
                 cs = cs1
                 break
-            z, cs = _rk4(z, cs, h_event, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+            z, cs = _step(z, cs, h_event, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
             z = _with_zero(z, j_event)
             acc0 += c0 * u0 * h_event
             acc1 += c1 * u1 * h_event
@@ -307,12 +389,12 @@ def _advance(x, p, a, b, v_in, v_out, t, ts, y):
     mc = mechanics_constants(p)
     nr = q[Q_NR]
     cs = (math.cos(nr * x[4]), math.sin(nr * x[4]))   # the tick's only libm trig calls
+    ind, _ = _inductances_cs(q, cs[0], cs[1])   # currents -> flux linkages
     if saturating:
-        ind, _ = _inductances_cs(q, cs[0], cs[1])
         z = (_sat_flux(x[0], ind[0], psi_s), _sat_flux(x[1], ind[1], psi_s),
              _sat_flux(x[2], ind[2], psi_s), x[3], x[4], 0.0, 0.0, 0.0)
     else:
-        z = (x[0], x[1], x[2], x[3], x[4], 0.0, 0.0, 0.0)
+        z = (ind[0] * x[0], ind[1] * x[1], ind[2] * x[2], x[3], x[4], 0.0, 0.0, 0.0)
     acc0 = 0.0
     acc1 = 0.0
     acc2 = 0.0
@@ -329,15 +411,15 @@ def _advance(x, p, a, b, v_in, v_out, t, ts, y):
         z, cs, acc0, acc1, acc2 = _segment(z, cs, q, mc, u, nxt - tau, step_torque(p, t + mid),
                                            acc0, acc1, acc2)
         tau = nxt
+    ind, _ = _inductances_cs(q, cs[0], cs[1])   # flux linkages -> currents
     if saturating:
-        ind, _ = _inductances_cs(q, cs[0], cs[1])
         x[0] = _sat_current(z[0], ind[0], psi_s) if z[0] > 0.0 else 0.0
         x[1] = _sat_current(z[1], ind[1], psi_s) if z[1] > 0.0 else 0.0
         x[2] = _sat_current(z[2], ind[2], psi_s) if z[2] > 0.0 else 0.0
     else:
-        x[0] = z[0]
-        x[1] = z[1]
-        x[2] = z[2]
+        x[0] = z[0] / ind[0]
+        x[1] = z[1] / ind[1]
+        x[2] = z[2] / ind[2]
     x[3] = z[3]
     x[4] = z[4]
     y[0] = acc0 / ts
@@ -347,7 +429,7 @@ def _advance(x, p, a, b, v_in, v_out, t, ts, y):
     y[4] = z[6] / ts
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")   # into the compiled loops, which call it once a tick
 def step(x, p, gate, t, ts, y):
     """Advance x in place from t to t+ts under gate (int32[4]); tick means into y."""
     a, b, v_in, v_out = bridge_schedule(gate, p, ts)

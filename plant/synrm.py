@@ -59,6 +59,12 @@ P_RS = L.MOTOR + 0   # [ohm]
 P_LD = L.MOTOR + 1   # [H]
 P_LQ = L.MOTOR + 2   # [H]
 P_P0 = L.MOTOR + 3   # poles
+# not parameters: the memo of `_angle_at` (theta_M and the libm cosine and sine of theta_e
+# there; NaN: empty). `measure` fills it, `step` finds it: the state does not change between
+# the sample and the step of a tick, so the tick needs one libm sincos, not two.
+P_MEMO_THETA = L.MOTOR + 5   # [rad]
+P_MEMO_COS = L.MOTOR + 6
+P_MEMO_SIN = L.MOTOR + 7
 
 # [s] longest RK4 sub-step per converter model (L_q/r_s = 34 ms): one step per tick at the
 # scenarios' speeds, and at most ANGLE_STEP_MAX of electrical angle per step (the dq
@@ -104,6 +110,7 @@ class SynrmParams:
         block[P_LD] = self.l_d
         block[P_LQ] = self.l_q
         block[P_P0] = self.p0
+        block[P_MEMO_THETA] = np.nan
         return block
 
 
@@ -200,6 +207,22 @@ def _angle(z, q):
 
 
 @njit(cache=True)
+def _angle_at(theta, p):
+    """(cos, sin) of theta_e at theta_M = theta, from libm, memoised in p (P_MEMO_*): the
+    same values bit for bit as a fresh call, for the same theta (but not for 0: +0 and -0
+    compare equal, their sines differ in sign)."""
+    if theta == p[P_MEMO_THETA] and theta != 0.0:
+        return p[P_MEMO_COS], p[P_MEMO_SIN]
+    th = 0.5 * p[P_P0] * theta
+    c = math.cos(th)
+    s = math.sin(th)
+    p[P_MEMO_THETA] = theta
+    p[P_MEMO_COS] = c
+    p[P_MEMO_SIN] = s
+    return c, s
+
+
+@njit(cache=True)
 def _alpha_beta(l0, l1, l2):
     """Stator-frame voltage (v_al, v_be) [V] of three leg voltages (common mode drops)."""
     return (2.0 / 3.0) * (l0 - 0.5 * (l1 + l2)), (l1 - l2) / _SQRT3
@@ -216,7 +239,7 @@ def _h_max(q, w):
     return h_max
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")   # one call site, some 30 scalars a call
 def _segment(z, cs, q, mc, v_al, v_be, length, steps_part):
     """Advance z over `length` at the stator voltage (v_al, v_be); returns (z, cs)."""
     n = n_substeps(length, _h_max(q, z[2]))
@@ -330,7 +353,7 @@ def _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y):
     mc = mechanics_constants(p)
     vdc = p[L.P_VDC]
     z = (x[0], x[1], x[2], x[3], 0.0, 0.0, 0.0, 0.0)
-    cs = _angle(z, q)   # the tick's libm trig calls (outside diode conduction)
+    cs = _angle_at(x[3], p)   # the tick's only libm trig calls (outside diode conduction)
     acc0 = 0.0
     acc1 = 0.0
     acc2 = 0.0
@@ -382,7 +405,7 @@ def _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y):
     y[8] = z[7] / ts
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")   # into the compiled loops, which call it once a tick
 def step(x, p, gate, t, ts, y):
     """Advance x in place from t to t+ts under gate (int32[4]); tick outputs into y."""
     a, b, v_in, v_out, diodes = inverter_schedule(gate, p, ts)
@@ -408,7 +431,8 @@ def step_voltages(x, p, u, t, ts, y):
 @njit(cache=True)
 def measure(x, p, m):
     """m = [i_a, i_b, i_c, v_dc, theta_M] at the sampling instant."""
-    ia, ib, ic = phase_currents(x[0], x[1], 0.5 * p[P_P0] * x[3])   # 2 libm calls, not 6
+    c, s = _angle_at(x[3], p)   # 2 libm calls, not 6, and none again in this tick's step
+    ia, ib, ic = _phase_currents_cs(x[0], x[1], c, s)
     m[0] = ia
     m[1] = ib
     m[2] = ic

@@ -2,15 +2,17 @@
 
 `rotate` replaces the libm cosine and sine of every RK4 stage in both motor kernels, so it
 must be exact to float64 rounding: the series branch (|delta| < ROTATE_SERIES_MAX) and the
-libm branch both, on either side of the threshold. The constant tuples the kernels take
+libm branch both, on either side of the threshold. `decay_factors` (the exponential RK4
+step of the SRM) likewise, on both of its branches. The constant tuples the kernels take
 instead of the packed array must hold the packed values.
 """
 import math
 
 import numpy as np
+import pytest
 
 from plant import Plant, layout, srm, synrm
-from plant.integrate import ROTATE_SERIES_MAX, n_substeps, rotate
+from plant.integrate import PHI_SERIES_MAX, ROTATE_SERIES_MAX, decay_factors, n_substeps, rotate
 from plant.mechanics import MC_B, MC_INV_J, MC_LOAD_QUAD, MC_ROTOR, constants
 
 
@@ -57,3 +59,22 @@ def test_constant_tuples_hold_the_packed_values():
     assert Plant({"kind": "srm"}, h_max=20e-6).p[layout.P_HMAX] == 20e-6
     assert Plant({"kind": "srm"}, converter={"model": "switching"}).p[layout.P_HMAX] == \
         srm.DEFAULT_H_MAX["switching"]
+
+
+def test_decay_factors_are_the_exact_exponentials_on_both_branches():
+    h = 100e-6
+    x_max = PHI_SERIES_MAX / (0.5 * h)   # [1/s] the series' limit on the decay rate
+    rates = [0.0, 1e-9, -1e-9, 250.0, -3000.0, 0.99 * x_max, -0.99 * x_max, x_max, 3 * x_max,
+             -5 * x_max]
+    for a in rates:
+        e2, g2, e1, g1 = decay_factors(a, h)
+        for e, g, t in ((e2, g2, 0.5 * h), (e1, g1, h)):
+            exact_e = math.exp(-a * t)
+            exact_g = t if a == 0.0 else -math.expm1(-a * t) / a
+            assert abs(e - exact_e) <= 4e-16 * exact_e, (a, t)
+            assert abs(g - exact_g) <= 4e-16 * exact_g, (a, t)
+    assert decay_factors(0.0, h) == (1.0, 0.5 * h, 1.0, h)   # the classic RK4 weights
+    # E q + G b is the exact solution of q' = -a q + b: an R-L circuit's step response
+    r, ind, u = 5.0, 0.02, 40.0
+    _, _, e, g = decay_factors(r / ind, h)
+    assert e * 0.0 + g * u == pytest.approx(u / r * (1 - math.exp(-r / ind * h)) * ind, rel=1e-15)

@@ -87,8 +87,12 @@ def test_crc8_autosar_check_value():
 def test_crc8_table_agrees_with_bitwise_on_random_data():
     rng = np.random.default_rng(3)
     for _ in range(300):
+        # one block, several (CRC8_BLOCK = 16), a partial last one
         data = rng.integers(0, 256, int(rng.integers(1, 64)), dtype=U8)
         assert f.crc8_autosar(data, len(data)) == crc8_bitwise(data.tobytes())
+    for n in range(0, 3 * f.CRC8_BLOCK + 2):   # every length across the block boundaries
+        data = rng.integers(0, 256, n + 3, dtype=U8)
+        assert f.crc8_autosar(data, n) == crc8_bitwise(data[:n].tobytes())
 
 
 @pytest.mark.parametrize("frame_id", sorted(f.FRAMES))
@@ -143,6 +147,8 @@ def test_gate_command_unpack_agrees_with_cantools():
         assert ok and tick == raw["tick"]
         mode = raw["gate_enable"] | raw["gate_kind"] << 1 | raw["gate_reserved"] << 3
         assert list(gate) == [raw["cmp_a"], raw["cmp_b"], raw["cmp_c"], mode]
+        fields = np.zeros(4, np.int32)   # the unchecked read of the batch loop: the same fields
+        assert f.gate_command_fields(data, fields) == tick and np.array_equal(fields, gate)
 
 
 def test_gate_command_edges_and_short_buffer():

@@ -27,7 +27,9 @@ from firmware.srm.speed import speed_isr
 SPEED_DIVISOR = 10  # current ticks per speed ISR call (10 kHz / 1 kHz)
 
 
-@njit(cache=True, nogil=True)
+# inlined into the compiled loops (its arrays are 51 words of arguments); the ISRs it times
+# stay calls, so a timed window holds the ISR call alone
+@njit(cache=True, nogil=True, inline="always")
 def tick(inputs, state, params, outputs, counters, timing, probe):
     """One 100 us tick: the current ISR, then the speed ISR on every 10th tick."""
     k = inputs[0].tick

@@ -27,7 +27,9 @@ PROBE_NAMES = ("i_d", "i_q", "i_d_ref", "i_q_ref", "w_M_est", "w_M_ref",
                "theta_M_est", "theta_M_ref", "theta_e", "v_req", "vector")
 
 
-@njit(cache=True, nogil=True)
+# inlined into the compiled loops (its arrays are 51 words of arguments); the ISRs it times
+# stay calls, so a timed window holds the ISR call alone
+@njit(cache=True, nogil=True, inline="always")
 def tick(inputs, state, params, outputs, counters, timing, probe):
     """One 100 us tick: current ISR, then the position and speed ISRs when due."""
     k = inputs[0].tick

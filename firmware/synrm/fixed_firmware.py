@@ -37,7 +37,9 @@ _V = 1.0 / (1 << V_FRAC)      # [V per LSB]
 _ANGLE = math.pi / 32768.0    # [rad per angle16 LSB]
 
 
-@njit(cache=True, nogil=True)
+# inlined into the compiled loops (its arrays are 51 words of arguments); the ISRs it times
+# stay calls, so a timed window holds the ISR call alone
+@njit(cache=True, nogil=True, inline="always")
 def tick(inputs, state, params, outputs, counters, timing, probe):
     """One 100 us tick: current ISR, then the position and speed ISRs when due."""
     k = inputs[0].tick

@@ -4,7 +4,9 @@ Does per tick exactly what `hil.nodes.inprocess.run` does through `PlantSide`,
 `FirmwareSide` and `HostSide` (docs/architecture.md "Time"), with the same njit
 functions: the plant's `measure`, `sensors.sample`, `frames.pack_plant_sample`; the
 firmware side's `_load_sample`, `_load_command`, the firmware's `tick`, `_emit`; the
-plant's `step`; `frames.unpack_gate_command` for the latch. DriveCommand(m) is packed
+plant's `step`; `frames.gate_command_fields` for the latch (the fields that
+`frames.unpack_gate_command` reads: the loop sealed those bytes itself, their CRC cannot
+fail, see the latch in the template). DriveCommand(m) is packed
 from `HostSide.raw` and latched at tick 10 m (in-process the host's commands always
 arrive ahead of their millisecond, so the firmware's pending queue is never short).
 Frames go into a `FrameLog`'s arrays in canonical order, signal rows into arrays, so
@@ -62,7 +64,7 @@ from hil.nodes.firmware_side import _emit, _load_command, _load_sample
 from hil.wire.frames import (
     DRIVE_COMMAND_ID, DRIVE_COMMAND_LEN, DRIVE_STATUS_ID, DRIVE_STATUS_LEN, FLAG_ENABLE,
     GATE_COMMAND_ID, GATE_COMMAND_LEN, PLANT_SAMPLE_ID, PLANT_SAMPLE_LEN,
-    pack_drive_command, pack_plant_sample, unpack_gate_command,
+    gate_command_fields, pack_drive_command, pack_plant_sample,
 )
 from plant.sensors import sample as sensor_sample
 from {fw_module} import {fw_name} as firmware_tick
@@ -156,11 +158,11 @@ def run_ticks(k0, k1, last_ms, ts, x, p, sp, rng, m, codes, y, gate, next_gate,
             rows[r, nx + i] = y[i]
         for i in range(4):
             rows[r, nx + ny + i] = gate[i]
-        # plant: latch GateCommand(k) for [t_k+1, t_k+2]
-        tick, ok = unpack_gate_command(gate_buf, next_gate)
-        if not ok:
-            scalars[1] += 1
-        elif tick == scalars[3]:
+        # plant: latch GateCommand(k) for [t_k+1, t_k+2]. Its bytes are the ones _emit sealed
+        # above: their CRC holds by construction (nothing injects faults here), so the check
+        # the Python loop makes could only pass, and bad_gate_crc stays 0 without it.
+        tick = gate_command_fields(gate_buf, next_gate)
+        if tick == scalars[3]:
             scalars[4] += 1
         elif tick != k & 0xFFFFFFFF:
             scalars[2] += 1

@@ -6,6 +6,7 @@ numba `@njit(cache=True)` over `uint8` arrays, so the plant node, the firmware n
 the in-process runner pack and unpack without Python objects or allocation:
 
     pack_gate_command(tick, gate, out)         unpack_gate_command(buf, gate) -> (tick, crc_ok)
+                                               gate_command_fields(buf, gate) -> tick (unchecked)
     pack_plant_sample(tick, codes, out)        unpack_plant_sample(buf, codes) -> (tick, crc_ok)
     pack_drive_command(reference, mode, flags, alive, out)
     unpack_drive_command(buf) -> (reference, mode, flags, alive, crc_ok)
@@ -79,15 +80,79 @@ def _crc8_table(poly: int) -> np.ndarray:
     return table
 
 
-CRC8_TABLE = _crc8_table(CRC8_POLY)  # frozen into the compiled code as a constant
+CRC8_TABLE = _crc8_table(CRC8_POLY)
+
+# The byte-wise update crc <- T[crc ^ byte] is linear over GF(2) (T[x ^ y] = T[x] ^ T[y]),
+# so m more bytes b_0 .. b_(m-1) take the register from crc to
+#     T^m(crc) ^ T^m(b_0) ^ T^(m-1)(b_1) ^ ... ^ T^1(b_(m-1)):
+# one look-up per byte in the table of T^k (`CRC8_POWERS`), all independent of each other,
+# instead of a chain of m dependent look-ups: the same work (three instructions a byte), but
+# a PlantSample's CRC is ready after about 3 ns instead of the chain's 30 ns. `_crc8_block`
+# spells the m look-ups out: written as a loop, LLVM vectorises it into gathers, slower.
+CRC8_BLOCK = 16  # [bytes] per block: every frame of hil.dbc is one block
+
+
+def _crc8_powers(table: np.ndarray, count: int) -> np.ndarray:
+    """powers[k, b] = T^k(b), the table T applied k times (k = 0: identity)."""
+    powers = np.zeros((count + 1, 256), dtype=np.uint8)
+    powers[0] = np.arange(256)
+    for k in range(1, count + 1):
+        powers[k] = table[powers[k - 1]]
+    return powers
+
+
+CRC8_POWERS = _crc8_powers(CRC8_TABLE, CRC8_BLOCK)  # frozen into the compiled code (4.3 kB)
+
+
+@njit(cache=True, nogil=True)
+def _crc8_block(crc, buf, at, m):
+    """The CRC register after the m <= CRC8_BLOCK bytes buf[at:at+m], from register crc."""
+    p = CRC8_POWERS
+    acc = np.int64(p[m, crc])
+    if m > 0:
+        acc ^= p[m, buf[at]]
+    if m > 1:
+        acc ^= p[m - 1, buf[at + 1]]
+    if m > 2:
+        acc ^= p[m - 2, buf[at + 2]]
+    if m > 3:
+        acc ^= p[m - 3, buf[at + 3]]
+    if m > 4:
+        acc ^= p[m - 4, buf[at + 4]]
+    if m > 5:
+        acc ^= p[m - 5, buf[at + 5]]
+    if m > 6:
+        acc ^= p[m - 6, buf[at + 6]]
+    if m > 7:
+        acc ^= p[m - 7, buf[at + 7]]
+    if m > 8:
+        acc ^= p[m - 8, buf[at + 8]]
+    if m > 9:
+        acc ^= p[m - 9, buf[at + 9]]
+    if m > 10:
+        acc ^= p[m - 10, buf[at + 10]]
+    if m > 11:
+        acc ^= p[m - 11, buf[at + 11]]
+    if m > 12:
+        acc ^= p[m - 12, buf[at + 12]]
+    if m > 13:
+        acc ^= p[m - 13, buf[at + 13]]
+    if m > 14:
+        acc ^= p[m - 14, buf[at + 14]]
+    if m > 15:
+        acc ^= p[m - 15, buf[at + 15]]
+    return acc
 
 
 @njit(cache=True, nogil=True)
 def crc8_autosar(buf, n):
-    """CRC-8/AUTOSAR of `buf[:n]` (uint8 array), table-driven."""
-    crc = CRC8_INIT
-    for i in range(n):
-        crc = CRC8_TABLE[(crc ^ buf[i]) & 0xFF]
+    """CRC-8/AUTOSAR of `buf[:n]` (uint8 array), by blocks of CRC8_BLOCK bytes (see above)."""
+    crc = np.int64(CRC8_INIT)
+    at = 0
+    while at < n:
+        m = min(n - at, CRC8_BLOCK)
+        crc = _crc8_block(crc, buf, at, m)
+        at += m
     return crc ^ CRC8_XOROUT
 
 
@@ -178,10 +243,17 @@ def unpack_gate_command(buf, gate):
     """
     if buf.shape[0] < GATE_COMMAND_LEN:
         return np.int64(0), False
+    return gate_command_fields(buf, gate), _crc_ok(buf, GATE_COMMAND_LEN)
+
+
+@njit(cache=True, nogil=True)
+def gate_command_fields(buf, gate):
+    """`unpack_gate_command` without the checks, for a 12-byte GateCommand known to be
+    good (the caller sealed it): buf -> gate; returns the tick."""
     for leg in range(3):
         gate[leg] = _get_u16(buf, 4 + 2 * leg)
     gate[3] = buf[10]
-    return _get_u32(buf, 0), _crc_ok(buf, GATE_COMMAND_LEN)
+    return _get_u32(buf, 0)
 
 
 # ---------------------------------------------------------------------------------------
@@ -189,7 +261,9 @@ def unpack_gate_command(buf, gate):
 # status u8, crc u8
 
 
-@njit(cache=True, nogil=True)
+# inlined into the compiled loops that pack one a tick (a call passes its arrays through
+# the stack)
+@njit(cache=True, nogil=True, inline="always")
 def pack_plant_sample(tick, codes, out):
     """tick, codes int32[6] = [adc_ia, adc_ib, adc_ic, adc_vdc, encoder, status] -> out.
 
