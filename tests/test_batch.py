@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.nodes import batch, inprocess
+from hil.nodes import batch, codegen, inprocess
 from hil.scenario import load_scenario, scenario_from_dict
 
 DRIVES = [
@@ -107,10 +107,10 @@ def test_unimportable_tick_is_refused_by_name():
             pass
         return local_tick
 
-    with pytest.raises(batch.BatchUnsupported, match="not importable"):
-        batch._function_name(make())
-    with pytest.raises(batch.BatchUnsupported, match="not a numba function"):
-        batch._function_name(len)
+    with pytest.raises(codegen.NotGeneratable, match="not importable"):
+        codegen.function_name(make())
+    with pytest.raises(codegen.NotGeneratable, match="not a numba function"):
+        codegen.function_name(len)
 
 
 def test_zero_ticks_is_a_clear_error():

@@ -16,11 +16,10 @@ at a few hundred times real time instead of 10-30x.
 
 numba cannot cache a function that takes jitted functions as arguments (a cache miss in
 every process, seconds of compiling), so the loop is generated per (firmware tick, plant
-motor module) as a small module in a cache directory (`$HIL_CACHE_DIR`, else
-`$XDG_CACHE_HOME/hil`, else `~/.cache/hil`) that imports those functions by name; numba
-caches it like any source file. Its file name carries a hash of the sources it depends on
-(firmware/, plant/, the wire and firmware-side helpers, this module), so an edit anywhere
-below it gives a fresh module and a fresh compile rather than stale cached code.
+motor module) by hil.nodes.codegen as a small module that imports those functions by
+name (in `$HIL_CACHE_DIR`, else `$XDG_CACHE_HOME/hil`, else `~/.cache/hil`: `batch/`);
+its file name carries a hash of the sources it depends on (firmware/, plant/, the wire
+and firmware-side helpers, this module), so an edit below it gives a fresh compile.
 
 Falls back to the Python loop (`inprocess.run`) for what it does not support: a
 scenario with a `[faults]` table (fault injection happens between the sides, per frame),
@@ -32,18 +31,13 @@ function that a generated module can import. `batch_supported(scenario)` says wh
 """
 from __future__ import annotations
 
-import hashlib
-import importlib
-import importlib.util
-import os
-import sys
 import time
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from hil.nodes import firmware_side, inprocess
+from hil.nodes.codegen import NotGeneratable, function_name, generated_module
 from hil.nodes.firmware_side import SLOW_DIVISOR
 from hil.nodes.result import FrameLog, RunResult
 from hil.wire import frames
@@ -176,89 +170,20 @@ def run_ticks(k0, k1, last_ms, ts, x, p, sp, rng, m, codes, y, gate, next_gate,
 '''
 
 
-class BatchUnsupported(Exception):
-    """Why a scenario cannot run in the compiled loop (it then runs in the Python loop)."""
-
-
-def cache_dir() -> Path:
-    """Where the generated loop modules (and numba's cache of them) live."""
-    if os.environ.get("HIL_CACHE_DIR"):
-        return Path(os.environ["HIL_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "hil"
-
-
-def _function_name(fn) -> tuple[str, str]:
-    """(module, name) under which a module-level numba function can be imported."""
-    py = getattr(fn, "py_func", None)
-    if py is None:
-        raise BatchUnsupported(f"{fn!r} is not a numba function")
-    module, name = py.__module__, py.__name__
-    if py.__qualname__ != name or getattr(sys.modules.get(module), name, None) is not fn:
-        raise BatchUnsupported(f"{module}.{py.__qualname__} is not importable by name")
-    return module, name
-
-
-def _source_digest(modules) -> str:
-    """Hash of every .py file of the packages the loop depends on, and of this module."""
-    h = hashlib.sha256()
-    files = {Path(__file__), Path(firmware_side.__file__), Path(frames.__file__)}
-    for name in modules:
-        mod = sys.modules.get(name) or importlib.import_module(name)
-        top = sys.modules[name.partition(".")[0]]
-        root = Path(getattr(top, "__file__", None) or mod.__file__).parent
-        if getattr(top, "__path__", None) is not None:
-            files.update(root.rglob("*.py"))
-        else:
-            files.add(Path(mod.__file__))
-    for f in sorted(files):
-        h.update(str(f).encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:16]
-
-
-_LOADED: dict[tuple, Callable] = {}
-
-
 def loop_for(firmware, plant) -> Callable:
-    """The compiled `run_ticks` of one (firmware, plant) pair (generated, imported, cached)."""
-    fw_module, fw_name = _function_name(firmware.tick)
+    """The compiled `run_ticks` of one (firmware, plant) pair (generated, imported, cached
+    by hil.nodes.codegen)."""
+    fw_module, fw_name = function_name(firmware.tick)
     plant_module = plant.module.__name__
     for kernel in (plant.kernel_step, plant.kernel_measure):
-        _function_name(kernel)
-    key = (fw_module, fw_name, plant_module)
-    if key in _LOADED:
-        return _LOADED[key]
-    digest = _source_digest((fw_module, plant_module, "plant.sensors", "firmware.clock"))
+        function_name(kernel)
     source = _LOOP_TEMPLATE.format(fw_module=fw_module, fw_name=fw_name,
-                                   plant_module=plant_module, slow=SLOW_DIVISOR, digest=digest)
+                                   plant_module=plant_module, slow=SLOW_DIVISOR, digest="{digest}")
     stem = f"{fw_module}_{fw_name}_{plant_module}".replace(".", "_")
-    directory = cache_dir() / "batch"
-    directory.mkdir(parents=True, exist_ok=True)
-    path = directory / f"hil_batch_{stem}_{digest}.py"
-    if not path.exists() or path.read_text() != source:
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(source)
-        os.replace(tmp, path)  # atomic: concurrent runs write the same text
-    _prune(directory, stem, keep=path)
-    module_name = f"_hil_batch_{stem}_{digest}"
-    spec = importlib.util.spec_from_file_location(module_name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[module_name] = module
-    spec.loader.exec_module(module)
-    _LOADED[key] = module.run_ticks
+    module = generated_module("batch", stem, source,
+                              (fw_module, plant_module, "plant.sensors", "firmware.clock"),
+                              files=(__file__, firmware_side.__file__, frames.__file__))
     return module.run_ticks
-
-
-def _prune(directory: Path, stem: str, keep: Path, versions: int = 4) -> None:
-    """Remove the generated modules of older sources beyond the newest `versions`."""
-    old = sorted((p for p in directory.glob(f"hil_batch_{stem}_*.py") if p != keep),
-                 key=lambda p: p.stat().st_mtime, reverse=True)
-    for p in old[versions - 1:]:
-        try:
-            p.unlink()
-        except OSError:
-            pass  # another process pruned it first
 
 
 def batch_supported(scenario) -> str | None:
@@ -267,10 +192,10 @@ def batch_supported(scenario) -> str | None:
         return "the scenario has a [faults] table (fault injection runs in the Python loop)"
     try:
         plant, fw, _ = inprocess.make_sides(scenario)
-        _function_name(fw.firmware.tick)
+        function_name(fw.firmware.tick)
         for kernel in (plant.plant.kernel_step, plant.plant.kernel_measure):
-            _function_name(kernel)
-    except BatchUnsupported as exc:
+            function_name(kernel)
+    except NotGeneratable as exc:
         return str(exc)
     return None
 
