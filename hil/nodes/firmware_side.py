@@ -25,7 +25,7 @@ SLOW_DIVISOR = 10  # fast ticks per 1 kHz host period
 MAX_PENDING = 8    # DriveCommands kept ahead of their millisecond
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")  # inlined: the compiled loops call it every tick
 def _load_sample(buf, inputs, codes, last_tick):
     """PlantSample bytes -> input registers; returns the tick the firmware runs.
 
@@ -67,7 +67,7 @@ def _load_command(buf, inputs):
     return alive
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")  # inlined: the compiled loops call it every tick
 def _emit(inputs, outputs, gate, gate_buf, status_buf, alive):
     """Output registers -> GateCommand(k) bytes, and DriveStatus bytes on 1 kHz ticks.
 
