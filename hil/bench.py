@@ -491,11 +491,14 @@ def closing_note(res: dict) -> str:
             need = 1e9 * 100e-6 / c["limit"]  # [ns per tick] the target allows
             shares = ", ".join(f"{s} {v:.0f} ns ({100 * v / total:.0f} %)" for s, v in per.items())
             notes.append(f"{t}: {c['value']:.0f}x; a tick costs {total:.0f} ns against the "
-                         f"{need:.0f} ns the target allows: {shares}. 'firmware' is the ISRs plus the "
-                         "frame decode/encode (CRC-8 table loops) and the ISR timing record "
-                         "(2-4 clock reads and a histogram update per tick); 'plant' the RK4 "
-                         "sub-steps. Closing it needs fewer plant sub-steps per tick (or a "
-                         "cheaper flux model) and a firmware tick without per-call timing in batch.")
+                         f"{need:.0f} ns the target allows: {shares}. 'firmware' is the ISRs (the "
+                         "drive's own maths, most of it) plus the frame decode/encode and the "
+                         "ISR timing record (two clock reads and a histogram update per call); "
+                         "'plant' the integration (one exponential RK4 step a tick for the SRM "
+                         "average model, 50 us RK4 sub-steps between PWM edges for the "
+                         "switching one, root finds at diode events). Closing it needs the "
+                         "firmware and the plant each cheaper again without giving up the "
+                         "timing of every ISR call or the accuracy bounds (docs/performance.md).")
         elif t.startswith("lock-step"):
             b = res["breakdown"]
             pl, fw = b["plant"], b["firmware"]
