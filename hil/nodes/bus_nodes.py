@@ -37,7 +37,7 @@ from hil.nodes.compiled_io import NativeLink, answer, run_firmware, run_plant
 from hil.nodes.compiled_steps import OTHER, FirmwareStep, PlantStep
 from hil.nodes.firmware_side import SLOW_DIVISOR, FirmwareSide, as_u8
 from hil.nodes.plant_side import LATCHED, PlantSide
-from hil.nodes.sink import RowSink
+from hil.nodes.sink import RowSink, Streamed
 from hil.bus.local import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG  # SocketCAN's can_id flags
 from hil.wire import frames
 
@@ -89,7 +89,7 @@ class FrameIO:
 SENT_DTYPE = np.dtype([("tick", "<i8"), ("can_id", "<i4"), ("length", "<i4"), ("data", "u1", (16,))])
 
 
-class SentFrames:
+class SentFrames(Streamed):
     """The frames one node sent, in sending order, streamed to `ROLE.frames`.
 
     Each record is (trace tick, can_id, length, data zero-padded to 16 bytes): the tick
@@ -118,18 +118,11 @@ class SentFrames:
         if self.filled == len(self._records):
             self.flush()
 
-    def flush(self) -> None:
-        if self.filled:
-            self._file.write(self._records[:self.filled].tobytes())
-            self.count += self.filled
-            self._records[:self.filled] = 0  # the next records' padding
-            self.filled = 0
-        self._file.flush()
-
-    def close(self) -> None:
-        if not self._file.closed:
-            self.flush()
-            self._file.close()
+    def _take(self, n: int) -> bytes:
+        data = self._records[:n].tobytes()
+        self.count += n
+        self._records[:n] = 0  # the next records' padding
+        return data
 
 
 def read_sent_frames(directory, role: str) -> np.ndarray:

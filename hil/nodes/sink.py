@@ -16,7 +16,31 @@ from pathlib import Path
 import numpy as np
 
 
-class RowSink:
+class Streamed:
+    """A buffer of records a node appends to and a file it streams them to: `filled`
+    records are waiting; `flush()` writes them (`_take` gives their bytes and resets
+    what needs resetting), `close()` flushes and closes. RowSink and
+    hil.nodes.bus_nodes.SentFrames are the two."""
+
+    _file = None
+    filled = 0
+
+    def _take(self, n: int) -> bytes:
+        raise NotImplementedError
+
+    def flush(self) -> None:
+        if self.filled:
+            self._file.write(self._take(self.filled))
+            self.filled = 0
+        self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self.flush()
+            self._file.close()
+
+
+class RowSink(Streamed):
     def __init__(self, directory, name: str, columns, flush_rows: int = 1000):
         self.path = Path(directory) / f"{name}.f64"
         self.columns = tuple(columns)
@@ -32,17 +56,9 @@ class RowSink:
         if self.filled == self.buffer.shape[0]:
             self.flush()
 
-    def flush(self) -> None:
-        if self.filled:
-            self._file.write(self.buffer[:self.filled, :len(self.columns)].tobytes())
-            self.rows += self.filled
-            self.filled = 0
-        self._file.flush()
-
-    def close(self) -> None:
-        if not self._file.closed:
-            self.flush()
-            self._file.close()
+    def _take(self, n: int) -> bytes:
+        self.rows += n
+        return self.buffer[:n, :len(self.columns)].tobytes()
 
 
 def read_rows(directory, name: str) -> dict[str, np.ndarray]:
