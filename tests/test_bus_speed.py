@@ -17,7 +17,6 @@ import threading
 import time
 
 import can
-import numpy as np
 import pytest
 
 from hil.bus.local import CAN_EFF_FLAG

@@ -14,8 +14,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 import slow_firmware
 
 TESTS = Path(__file__).resolve().parent
