@@ -33,8 +33,8 @@ import can
 import numpy as np
 
 from hil.errors import NodeError
-from hil.nodes.compiled_io import NativeLink, answer, run_firmware, run_plant
-from hil.nodes.compiled_steps import OTHER, FirmwareStep, PlantStep
+from hil.nodes.compiled_io import NativeLink, run_firmware, run_plant
+from hil.nodes.compiled_steps import OTHER, FirmwareStep, PlantStep, answer
 from hil.nodes.firmware_side import SLOW_DIVISOR, FirmwareSide, as_u8
 from hil.nodes.plant_side import LATCHED, PlantSide
 from hil.nodes.sink import RowSink, Streamed
@@ -493,10 +493,11 @@ def _firmware_loop_compiled(bus, side: FirmwareSide, ticks: int, sink: RowSink, 
     io = FrameIO(bus)
     send, recv = io.send, io.recv
     step = FirmwareStep(side, sink, sent, wait_command=not realtime, latest_only=realtime)
+    native = NativeLink.available(bus)  # the compiled loop profiles itself
     handle = step.step
-    if profile is not None:  # the same loop, through timed callables
+    if profile is not None and not native:  # the same loop, through timed callables
         send, recv = profile.timed_send(io), profile.timed_recv(recv, begin_on_first_frame=True)
-        step.step = profile.timed_isr(handle, side.timing)
+        handle = profile.timed_isr(handle, side.timing)
     clock = time.perf_counter
     sample_id = frames.PLANT_SAMPLE_ID
     wall0 = clock()
@@ -505,10 +506,9 @@ def _firmware_loop_compiled(bus, side: FirmwareSide, ticks: int, sink: RowSink, 
     if profile is not None:
         profile.begin(wall0)  # again at the first frame
     try:
-        if NativeLink.available(bus):
-            step.step = handle  # (not timed: the compiled loop profiles itself)
+        if native:
             run_firmware(bus, step, ticks, timeout=timeout, stop=stop, after_tick=after_tick,
-                         stats=stats, send=io.send, profile=profile,
+                         stats=stats, send=send, profile=profile,
                          tick_period=tick_period if realtime else None)
         else:
             while True:  # until the last tick ran (ticks > 0), or for ever
@@ -520,7 +520,7 @@ def _firmware_loop_compiled(bus, side: FirmwareSide, ticks: int, sink: RowSink, 
                     continue
                 last_frame = clock()
                 can_id, data = frame
-                out = answer(step, can_id, data, send)
+                out = answer(step, can_id, data, send, handle)
                 if out <= 0:  # nothing sent
                     if can_id == sample_id:
                         sampled = True

@@ -124,26 +124,6 @@ def idle_head() -> tuple:
             np.zeros((0, 2), dtype=np.int64), np.zeros(1, dtype=np.uint64))
 
 
-def answer(step, can_id: int, data, send) -> int:
-    """One frame through a FirmwareStep, its answers sent with `send(can_id, data)` (the
-    Python-driven loop's body; frames the step logged but could not send are taken back)."""
-    from hil.nodes.compiled_steps import STATUS
-
-    out = step.step(can_id, data)
-    if out > 0:
-        unsent = 2 if out & STATUS else 1
-        try:
-            send(frames.GATE_COMMAND_ID, step.side.gate_buf)
-            unsent -= 1
-            if out & STATUS:
-                send(frames.DRIVE_STATUS_ID, step.side.status_buf)
-                unsent -= 1
-        finally:
-            if unsent:
-                step.unlog(unsent)
-    return out
-
-
 def _profiled(io, profile) -> None:
     io[IO_PROFILE] = int(profile is not None)
 
@@ -169,6 +149,7 @@ def run_firmware(bus, step, ticks: int, *, timeout: float, stop, after_tick, sta
     microseconds to wake for a datagram, a timer set early absorbs it)."""
     from firmware.scheduler import T_SUM
     from hil.nodes.bus_nodes import check_silence
+    from hil.nodes.compiled_steps import answer
 
     link = NativeLink(bus, (frames.GATE_COMMAND_ID, frames.DRIVE_STATUS_ID))
     side, io = step.side, link.io

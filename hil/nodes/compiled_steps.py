@@ -220,6 +220,25 @@ def send_datagram(io, txbuf, can_id, kind, payload, length, peer_fds, accepts, g
     return True
 
 
+def answer(step, can_id: int, data, send, handle=None) -> int:
+    """One frame through a FirmwareStep (`handle`, default its `step`: a profiled loop
+    passes a timed one), its answers sent with `send(can_id, data)`: the Python-driven
+    loop's body. Frames the step logged but could not send are taken back."""
+    out = (handle or step.step)(can_id, data)
+    if out > 0:
+        unsent = 2 if out & STATUS else 1
+        try:
+            send(frames.GATE_COMMAND_ID, step.side.gate_buf)
+            unsent -= 1
+            if out & STATUS:
+                send(frames.DRIVE_STATUS_ID, step.side.status_buf)
+                unsent -= 1
+        finally:
+            if unsent:
+                step.unlog(unsent)
+    return out
+
+
 class _Recording:
     """The RowSink and SentFrames a compiled step writes into, and their fill levels in
     its link record."""
