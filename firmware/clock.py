@@ -26,6 +26,7 @@ import ctypes
 import os
 import platform
 import time
+import warnings
 
 from llvmlite import binding as llvm
 from llvmlite import ir
@@ -150,12 +151,25 @@ def _invariant_tsc() -> bool:
     return False
 
 
+def setting_error() -> str | None:
+    """One line naming what is wrong with the HIL_CLOCK environment value, or None.
+
+    A bad value does not stop the import (the `hil` command checks this first and exits
+    2 with the line; a library user gets it as a RuntimeWarning): the clock then chooses
+    its source as if HIL_CLOCK were unset."""
+    wanted = os.environ.get("HIL_CLOCK", "")
+    if wanted and wanted not in SOURCES:
+        return f"HIL_CLOCK: must be one of {', '.join(SOURCES)} (or unset), got {wanted!r}"
+    return None
+
+
 def _calibrate() -> None:
     """Choose the source and, for the TSC, measure its rate against CLOCK_MONOTONIC."""
     _CALIBRATION[0] = 0
-    wanted = os.environ.get("HIL_CLOCK", "")
-    if wanted and wanted not in SOURCES:
-        raise ValueError(f"HIL_CLOCK: must be one of {', '.join(SOURCES)}, got {wanted!r}")
+    error = setting_error()
+    if error:
+        warnings.warn(error, RuntimeWarning, stacklevel=2)
+    wanted = "" if error else os.environ.get("HIL_CLOCK", "")
     if wanted == "clock_gettime" or not _invariant_tsc():
         return
     tsc0, ns0 = _bracketed_pair(50)   # CALIBRATION[0] = 0 here: monotonic_ns is libc's

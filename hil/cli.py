@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
 from hil.errors import HilError, ScenarioError
 
@@ -39,7 +40,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def environment_error() -> str | None:
+    """One line naming a bad HIL_* environment value the firmware runtime reads at import."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # reported here, on one line
+        from firmware import clock
+    return clock.setting_error()
+
+
 def main(argv=None) -> int:
+    error = environment_error()
+    if error:
+        print(f"hil: {error}", file=sys.stderr)
+        return 2
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -196,15 +196,14 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
                 if cause:
                     raise NodeError(f"the {node.name} node died: {cause}")
 
-        progress = None
-        if options.progress is not None:
-            def progress(done, wall):
-                options.progress(done, ticks, wall)
+        def progress(done, wall):
+            options.progress(done, ticks, wall)
 
         wall0 = time.perf_counter()
         # done once every node has left its complete recordings (ROLE.stats.json comes
         # last): the wall time counts the run and its trace, not the interpreters' exit
-        stats = host_loop(bus, host, ticks, own, watch=watch, progress=progress,
+        stats = host_loop(bus, host, ticks, own, watch=watch,
+                          progress=progress if options.progress is not None else None,
                           timeout=options.timeout, plan=plan, record="own", pace=pace,
                           finished=lambda: all(node.finished() or node.recorded(parts) for node in nodes))
         counts = _write_trace(out, parts, own, scenario.tick)

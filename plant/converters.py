@@ -27,9 +27,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from plant import layout as L
+from plant.kernel import kernel
 from plant.validate import choice, integer, number, reject_unknown
 
 KINDS = ("asymmetric_bridge", "two_level")
@@ -79,7 +79,7 @@ class ConverterParams:
         return block
 
 
-@njit(cache=True)
+@kernel
 def _duty(cmp, counts):
     d = cmp / counts
     if d < 0.0:
@@ -91,7 +91,7 @@ def _duty(cmp, counts):
 
 # The schedules are inlined into the motor kernels' `step` (once a tick): a call would
 # pass their tuples through the stack.
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _bridge_phase(cmp, mode, counts, vdc, ts):
     """(a, b, v_in, v_out) of one asymmetric half-bridge phase."""
     if (mode & GATE_ENABLE) == 0:
@@ -116,7 +116,7 @@ def _bridge_phase(cmp, mode, counts, vdc, ts):
     return 0.0, 0.0, -vdc, -vdc
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def bridge_schedule(gate, p, ts):
     """Asymmetric half-bridge: (a, b, v_in, v_out), each a 3-tuple, phase voltages [V]."""
     counts = p[L.P_COUNTS]
@@ -128,7 +128,7 @@ def bridge_schedule(gate, p, ts):
     return (a0, a1, a2), (b0, b1, b2), (i0, i1, i2), (o0, o1, o2)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _leg(cmp, kind, counts, vdc, ts):
     if kind == KIND_PWM:
         d = _duty(cmp, counts)
@@ -137,7 +137,7 @@ def _leg(cmp, kind, counts, vdc, ts):
     return 0.0, 0.0, level, level
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def inverter_schedule(gate, p, ts):
     """Two-level inverter: (a, b, v_in, v_out, diodes), leg voltages [V].
 
@@ -157,7 +157,7 @@ def inverter_schedule(gate, p, ts):
     return (a0, a1, a2), (b0, b1, b2), (i0, i1, i2), (o0, o1, o2), False
 
 
-@njit(cache=True)
+@kernel
 def mean_levels(a, b, v_in, v_out, ts):
     """The period's mean level per phase [V] (the average model's voltage)."""
     m0 = v_out[0] + (v_in[0] - v_out[0]) * (b[0] - a[0]) / ts
@@ -166,7 +166,7 @@ def mean_levels(a, b, v_in, v_out, ts):
     return (m0, m1, m2)
 
 
-@njit(cache=True)
+@kernel
 def next_edge(tau, a, b, ts):
     """The first PWM edge strictly after tau (relative to the period start), else ts."""
     nxt = ts
@@ -178,7 +178,7 @@ def next_edge(tau, a, b, ts):
     return nxt
 
 
-@njit(cache=True)
+@kernel
 def levels_at(tau, a, b, v_in, v_out):
     """The three levels [V] at time tau inside a segment (use the segment's midpoint)."""
     l0 = v_in[0] if a[0] <= tau < b[0] else v_out[0]

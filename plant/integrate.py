@@ -22,28 +22,30 @@ truncation error at all) and leaves RK4 only the small rest R (`plant.srm._exp_r
 """
 import math
 
-from numba import njit
+from plant.kernel import kernel
 
 ROOT_TOL = 1e-10       # [relative to the sub-step] event-time tolerance of the root find
 ROOT_MAX_ITER = 60
 ROTATE_SERIES_MAX = 0.1  # [rad] up to this |delta| `rotate` uses its series (error < 3e-17)
 
 
-@njit(cache=True)
+@kernel
 def n_substeps(length, h_max):
     """Equal sub-steps of at most h_max covering `length` [s] (at least one)."""
+    if length <= h_max:
+        return 1   # the common case (every average-model tick), without the division
     n = int(math.ceil(length / h_max - 1e-9))
     return n if n > 1 else 1
 
 
-@njit(cache=True)
+@kernel
 def axpy8(z, h, k):
     """z + h k for 8-tuples."""
     return (z[0] + h * k[0], z[1] + h * k[1], z[2] + h * k[2], z[3] + h * k[3],
             z[4] + h * k[4], z[5] + h * k[5], z[6] + h * k[6], z[7] + h * k[7])
 
 
-@njit(cache=True)
+@kernel
 def rk4_combine8(z, h, k1, k2, k3, k4):
     """The RK4 update z + h/6 (k1 + 2 k2 + 2 k3 + k4) for 8-tuples."""
     c = h / 6.0
@@ -57,7 +59,7 @@ def rk4_combine8(z, h, k1, k2, k3, k4):
             z[7] + c * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]))
 
 
-@njit(cache=True)
+@kernel
 def illinois_update(h_lo, g_lo, h_hi, g_hi, h_new, g_new, side):
     """One Illinois (modified regula falsi) bracket update for a root of g on [h_lo, h_hi].
 
@@ -78,7 +80,7 @@ def illinois_update(h_lo, g_lo, h_hi, g_hi, h_new, g_new, side):
     return h_lo, g_lo, h_hi, g_hi, side
 
 
-@njit(cache=True)
+@kernel
 def secant_point(h_lo, g_lo, h_hi, g_hi):
     """The regula-falsi point between the bracket ends (bisection if degenerate)."""
     den = g_lo - g_hi
@@ -90,7 +92,7 @@ def secant_point(h_lo, g_lo, h_hi, g_hi):
     return h
 
 
-@njit(cache=True)
+@kernel
 def rotate(c, s, delta):
     """(cos(a + delta), sin(a + delta)) from (c, s) = (cos a, sin a).
 
@@ -116,7 +118,7 @@ PHI_SERIES_MAX = 0.2  # [1] up to this |x| `decay_factors` sums phi1(x) from its
 _PHI1 = tuple(1.0 / math.factorial(k + 1) for k in range(12))
 
 
-@njit(cache=True)
+@kernel
 def decay_factors(a, h):
     """(E(h/2), G(h/2), E(h), G(h)) of a decay rate a [1/s] over a step of h [s].
 

@@ -15,9 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from plant import layout as L
+from plant.kernel import kernel
 from plant.validate import choice, number, reject_unknown
 
 ROTORS = ("free", "locked", "driven")
@@ -117,7 +117,7 @@ class LoadParams:
                                np.cumsum(np.asarray(self.step_values, dtype=np.float64))])
 
 
-@njit(cache=True)
+@kernel
 def step_torque(p, t):
     """[N m] the sum of the load steps that have occurred at time t (t >= step time)."""
     n = int(p[L.P_NSTEPS])
@@ -130,7 +130,7 @@ def step_torque(p, t):
     return value
 
 
-@njit(cache=True)
+@kernel
 def next_step_time(p, t):
     """[s] the first load step time strictly after t (inf if none): a segment boundary."""
     n = int(p[L.P_NSTEPS])
@@ -140,19 +140,13 @@ def next_step_time(p, t):
     return np.inf
 
 
-@njit(cache=True)
-def load_torque(p, steps_part, w):
-    """[N m] T_L for the step part of this segment and speed w [rad/s]."""
-    return p[L.P_LOAD_CONST] + steps_part + p[L.P_LOAD_VISC] * w + p[L.P_LOAD_QUAD] * w * abs(w)
-
-
 # the mechanics constants as a tuple, for the derivative functions of the motor kernels:
 # a tuple of floats is passed by value, where an array argument costs a reference-count
 # increment and decrement (atomic) on every call that is not inlined
 MC_INV_J, MC_B, MC_ROTOR, MC_LOAD_CONST, MC_LOAD_VISC, MC_LOAD_QUAD = range(6)
 
 
-@njit(cache=True)
+@kernel
 def constants(p):
     """(1/J, b, rotor mode, load constant, viscous, quadratic) of the packed array p
     (1/J: a multiplication in every derivative instead of a division)."""
@@ -160,10 +154,11 @@ def constants(p):
             p[L.P_LOAD_QUAD])
 
 
-@njit(cache=True)
+@kernel
 def rates(mc, w, torque_e, steps_part):
     """(dw_M/dt [rad/s^2], dtheta_M/dt [rad/s], T_L [N m]) from the `constants` tuple mc:
-    `load_torque` and `rotor_rates` in one, on scalars."""
+    T_L = const + steps + visc w + quad w |w|, and the rotor constraint (free, locked,
+    driven), on scalars."""
     tl = mc[MC_LOAD_CONST] + steps_part + mc[MC_LOAD_VISC] * w + mc[MC_LOAD_QUAD] * w * abs(w)
     mode = mc[MC_ROTOR]
     if mode == L.ROTOR_FREE:
@@ -171,14 +166,3 @@ def rates(mc, w, torque_e, steps_part):
     if mode == L.ROTOR_LOCKED:
         return 0.0, 0.0, tl
     return 0.0, w, tl  # driven: w is held at driven_speed
-
-
-@njit(cache=True)
-def rotor_rates(p, w, torque_e, torque_l):
-    """(dw_M/dt [rad/s^2], dtheta_M/dt [rad/s]) under the rotor constraint of p."""
-    mode = p[L.P_ROTOR]
-    if mode == L.ROTOR_FREE:
-        return (torque_e - torque_l - p[L.P_B] * w) / p[L.P_J], w
-    if mode == L.ROTOR_LOCKED:
-        return 0.0, 0.0
-    return 0.0, w  # driven: w is held at driven_speed

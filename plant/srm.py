@@ -48,12 +48,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from plant import layout as L
 from plant.converters import bridge_schedule, levels_at, mean_levels, next_edge
 from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, decay_factors, illinois_update,
                              n_substeps, rk4_combine8, rotate, secant_point)
+from plant.kernel import kernel
 from plant.mechanics import constants as mechanics_constants
 from plant.mechanics import next_step_time, step_torque
 from plant.mechanics import rates as mechanics_rates
@@ -124,14 +124,14 @@ class SrmParams:
         return block
 
 
-@njit(cache=True)
+@kernel
 def inductances(p, theta):
     """((L_1, L_2, L_3) [H], (K_1, K_2, K_3) [H/rad]) at mechanical angle theta."""
     nr = p[P_NR]
     return _inductances_cs(_constants(p), math.cos(nr * theta), math.sin(nr * theta))
 
 
-@njit(cache=True)
+@kernel
 def _constants(p):
     """(r, l0, l1, n_r, psi_s, flux model, h_max, exponential) of p: scalars by value for
     the hot path (an array argument costs an atomic reference-count update per call)."""
@@ -139,7 +139,7 @@ def _constants(p):
     return (p[P_R], p[P_L0], p[P_L1], p[P_NR], p[P_PSIS], p[P_FLUX], p[L.P_HMAX], exponential)
 
 
-@njit(cache=True)
+@kernel
 def _inductances_cs(q, c, s):
     """`inductances` from the `_constants` q and c, s = cos, sin of the angle n_r theta."""
     l0 = q[Q_L0]
@@ -154,7 +154,7 @@ def _inductances_cs(q, c, s):
     return (l0 - l1 * c, l0 - l1 * c2, l0 - l1 * c3), (k * s, k * s2, k * s3)
 
 
-@njit(cache=True)
+@kernel
 def _sat_current(psi, ind, psi_s):
     """[A] current of a saturating phase with flux linkage psi [Wb] and inductance ind [H]."""
     r = psi / psi_s
@@ -163,13 +163,13 @@ def _sat_current(psi, ind, psi_s):
     return -(psi_s / ind) * math.log1p(-r)
 
 
-@njit(cache=True)
+@kernel
 def _sat_flux(i, ind, psi_s):
     """[Wb] psi = psi_s (1 - exp(-i L/psi_s))."""
     return -psi_s * math.expm1(-i * ind / psi_s)
 
 
-@njit(cache=True)
+@kernel
 def _sat_torque(psi, i, ind, kk, psi_s):
     """[N m] co-energy torque of one saturating phase (see the module docstring)."""
     x = i * ind / psi_s
@@ -180,7 +180,7 @@ def _sat_torque(psi, i, ind, kk, psi_s):
     return kk * psi_s * psi_s / (ind * ind) * g
 
 
-@njit(cache=True)
+@kernel
 def _sat_slope(psi, ind, psi_s):
     """[A/Wb] di/dpsi of a saturating phase: 1/(L (1 - psi/psi_s))."""
     r = psi / psi_s
@@ -189,7 +189,7 @@ def _sat_slope(psi, ind, psi_s):
     return 1.0 / (ind * (1.0 - r))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _rates(z, cos_a, sin_a, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
     """(dz/dt, (a_a, a_b, a_c)) of z = (psi_a, psi_b, psi_c, w, theta, int T_e, int T_L, 0):
     the time derivative and the phases' decay rates a_j = -d(dpsi_j/dt)/dpsi_j [1/s].
@@ -225,7 +225,7 @@ def _rates(z, cos_a, sin_a, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
     return (c0 * (u0 - r * i0), c1 * (u1 - r * i1), c2 * (u2 - r * i2), dw, dth, te, tl, 0.0), a
 
 
-@njit(cache=True)
+@kernel
 def _rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
     """One classic RK4 step of length h from z; cs = (cos, sin) of n_r z[4].
 
@@ -243,7 +243,7 @@ def _rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
     return z1, rotate(c, s, nr * (z1[4] - z[4]))
 
 
-@njit(cache=True)
+@kernel
 def _exp_rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
     """`_rk4` with the exponential (Lawson) RK4 on the phase fluxes, about the frozen
     psi' = -a psi + b (a the decay rates at z, b = psi'(z) + a psi; see
@@ -293,7 +293,7 @@ def _exp_rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
     return z1, rotate(c, s, nr * (z1[4] - z[4]))
 
 
-@njit(cache=True, inline="always")   # its callers call the integrators directly
+@kernel(inline="always")   # its callers call the integrators directly
 def _step(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
     """One integration step: `_exp_rk4` for the average model (q[Q_EXP]), else `_rk4`."""
     if q[Q_EXP] != 0.0:
@@ -301,14 +301,14 @@ def _step(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
     return _rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
 
 
-@njit(cache=True)
+@kernel
 def _with_zero(z, j):
     """z with phase j's flux linkage (so its current) set to exactly zero."""
     return (0.0 if j == 0 else z[0], 0.0 if j == 1 else z[1], 0.0 if j == 2 else z[2],
             z[3], z[4], z[5], z[6], z[7])
 
 
-@njit(cache=True)
+@kernel
 def _crossing_time(z, cs, h, j, q, mc, u0, u1, u2, c0, c1, c2, steps_part, g_hi):
     """[s] the time in (0, h) where phase j's RK4 current reaches zero (Illinois method)."""
     h_lo = 0.0
@@ -326,7 +326,7 @@ def _crossing_time(z, cs, h, j, q, mc, u0, u1, u2, c0, c1, c2, steps_part, g_hi)
     return secant_point(h_lo, g_lo, h_hi, g_hi)
 
 
-@njit(cache=True, inline="always")   # one call site, some 30 scalars a call
+@kernel(inline="always")   # one call site, some 30 scalars a call
 def _segment(z, cs, q, mc, u, length, steps_part, acc0, acc1, acc2):
     """Advance z over one segment of constant levels u; acc_j += u_j * conducting time.
 
@@ -337,7 +337,7 @@ def _segment(z, cs, q, mc, u, length, steps_part, acc0, acc1, acc2):
     c1 = 0.0 if (z[1] <= 0.0 and u1 <= 0.0) else 1.0
     c2 = 0.0 if (z[2] <= 0.0 and u2 <= 0.0) else 1.0
     n = n_substeps(length, q[Q_HMAX])
-    h = length / n
+    h = length if n == 1 else length / n
     for _ in range(n):
         remaining = h
         while remaining > 0.0:
@@ -375,7 +375,7 @@ def _segment(z, cs, q, mc, u, length, steps_part, acc0, acc1, acc2):
     return z, cs, acc0, acc1, acc2
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _advance(x, p, a, b, v_in, v_out, t, ts, y):
     """Integrate [t, t+ts] under the per-phase schedule (a, b, v_in, v_out), see converters."""
     mode = p[L.P_ROTOR]
@@ -429,7 +429,7 @@ def _advance(x, p, a, b, v_in, v_out, t, ts, y):
     y[4] = z[6] / ts
 
 
-@njit(cache=True, inline="always")   # into the compiled loops, which call it once a tick
+@kernel(inline="always")   # into the compiled loops, which call it once a tick
 def step(x, p, gate, t, ts, y):
     """Advance x in place from t to t+ts under gate (int32[4]); tick means into y."""
     a, b, v_in, v_out = bridge_schedule(gate, p, ts)
@@ -441,7 +441,7 @@ def step(x, p, gate, t, ts, y):
     _advance(x, p, a, b, v_in, v_out, t, ts, y)
 
 
-@njit(cache=True)
+@kernel
 def step_voltages(x, p, u, t, ts, y):
     """Advance x from t to t+ts with phase voltages u (float64[3], [V]) held constant.
 
@@ -453,7 +453,7 @@ def step_voltages(x, p, u, t, ts, y):
     _advance(x, p, z, z, levels, levels, t, ts, y)
 
 
-@njit(cache=True)
+@kernel
 def measure(x, p, m):
     """m = [i_a, i_b, i_c, v_dc, theta_M] at the sampling instant."""
     m[0] = x[0]

@@ -40,12 +40,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from plant import layout as L
 from plant.converters import inverter_schedule, levels_at, mean_levels, next_edge
 from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, illinois_update, n_substeps,
                              rk4_combine8, rotate, secant_point)
+from plant.kernel import kernel
 from plant.mechanics import constants as mechanics_constants
 from plant.mechanics import next_step_time, step_torque
 from plant.mechanics import rates as mechanics_rates
@@ -114,13 +114,13 @@ class SynrmParams:
         return block
 
 
-@njit(cache=True)
+@kernel
 def phase_currents(i_d, i_q, theta_e):
     """(i_a, i_b, i_c) [A] by the inverse Park transform."""
     return _phase_currents_cs(i_d, i_q, math.cos(theta_e), math.sin(theta_e))
 
 
-@njit(cache=True)
+@kernel
 def _phase_angle(c, s, x):
     """(cos, sin) of theta_e - x 2pi/3 from c, s = cos, sin theta_e (x = 0, 1, 2)."""
     if x == 0:
@@ -130,7 +130,7 @@ def _phase_angle(c, s, x):
     return c * _COS120 - s * _SIN120, s * _COS120 + c * _SIN120
 
 
-@njit(cache=True)
+@kernel
 def _phase_currents_cs(i_d, i_q, c, s):
     """`phase_currents` from c, s = cos, sin theta_e."""
     c1, s1 = _phase_angle(c, s, 1)
@@ -138,14 +138,14 @@ def _phase_currents_cs(i_d, i_q, c, s):
     return i_d * c - i_q * s, i_d * c1 - i_q * s1, i_d * c2 - i_q * s2
 
 
-@njit(cache=True)
+@kernel
 def _constants(p):
     """(r_s, L_d, L_q, pole pairs, h_max) of p: scalars by value for the hot path (an
     array argument costs a reference-count update per call that is not inlined)."""
     return (p[P_RS], p[P_LD], p[P_LQ], 0.5 * p[P_P0], p[L.P_HMAX])
 
 
-@njit(cache=True)
+@kernel
 def _rates(z, c, s, q, mc, v_al, v_be, open_phase, steps_part):
     """Derivative of z = (i_d, i_q, w, theta, int T_e, int T_L, int v_d, int v_q).
 
@@ -181,7 +181,7 @@ def _rates(z, c, s, q, mc, v_al, v_be, open_phase, steps_part):
     return (did, diq, dw, dth, te, tl, v_d, v_q)
 
 
-@njit(cache=True)
+@kernel
 def _rk4(z, cs, h, q, mc, v_al, v_be, open_phase, steps_part):
     """One RK4 step of length h from z; cs = (cos, sin) of theta_e = pp z[3].
 
@@ -199,14 +199,14 @@ def _rk4(z, cs, h, q, mc, v_al, v_be, open_phase, steps_part):
     return z1, rotate(c, s, pp * (z1[3] - z[3]))
 
 
-@njit(cache=True)
+@kernel
 def _angle(z, q):
     """(cos, sin) of theta_e in state z, from libm."""
     th = q[Q_PP] * z[3]
     return math.cos(th), math.sin(th)
 
 
-@njit(cache=True)
+@kernel
 def _angle_at(theta, p):
     """(cos, sin) of theta_e at theta_M = theta, from libm, memoised in p (P_MEMO_*): the
     same values bit for bit as a fresh call, for the same theta (but not for 0: +0 and -0
@@ -222,13 +222,13 @@ def _angle_at(theta, p):
     return c, s
 
 
-@njit(cache=True)
+@kernel
 def _alpha_beta(l0, l1, l2):
     """Stator-frame voltage (v_al, v_be) [V] of three leg voltages (common mode drops)."""
     return (2.0 / 3.0) * (l0 - 0.5 * (l1 + l2)), (l1 - l2) / _SQRT3
 
 
-@njit(cache=True)
+@kernel
 def _h_max(q, w):
     """[s] the longest RK4 sub-step at mechanical speed w: h_max, or less at high speed
     (at most ANGLE_STEP_MAX of electrical angle per step)."""
@@ -239,7 +239,7 @@ def _h_max(q, w):
     return h_max
 
 
-@njit(cache=True, inline="always")   # one call site, some 30 scalars a call
+@kernel(inline="always")   # one call site, some 30 scalars a call
 def _segment(z, cs, q, mc, v_al, v_be, length, steps_part):
     """Advance z over `length` at the stator voltage (v_al, v_be); returns (z, cs)."""
     n = n_substeps(length, _h_max(q, z[2]))
@@ -249,13 +249,13 @@ def _segment(z, cs, q, mc, v_al, v_be, length, steps_part):
     return z, cs
 
 
-@njit(cache=True)
+@kernel
 def _phase_current(z, q, x):
     th = q[Q_PP] * z[3] - x * _TWO_PI_3
     return z[0] * math.cos(th) - z[1] * math.sin(th)
 
 
-@njit(cache=True)
+@kernel
 def _diode_config(z, q, vdc):
     """(open phase or -1, leg levels) of the diode-conducting inverter in state z.
 
@@ -282,7 +282,7 @@ def _diode_config(z, q, vdc):
     return open_phase, l0, l1, l2
 
 
-@njit(cache=True)
+@kernel
 def _diode_segment(z, q, mc, vdc, length, steps_part):
     """Advance z over `length` with every switch off: diode conduction with zero stops."""
     n = n_substeps(length, _h_max(q, z[2]))
@@ -342,7 +342,7 @@ def _diode_segment(z, q, mc, vdc, length, steps_part):
     return z
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y):
     mode = p[L.P_ROTOR]
     if mode == L.ROTOR_LOCKED:
@@ -405,7 +405,7 @@ def _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y):
     y[8] = z[7] / ts
 
 
-@njit(cache=True, inline="always")   # into the compiled loops, which call it once a tick
+@kernel(inline="always")   # into the compiled loops, which call it once a tick
 def step(x, p, gate, t, ts, y):
     """Advance x in place from t to t+ts under gate (int32[4]); tick outputs into y."""
     a, b, v_in, v_out, diodes = inverter_schedule(gate, p, ts)
@@ -417,7 +417,7 @@ def step(x, p, gate, t, ts, y):
     _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y)
 
 
-@njit(cache=True)
+@kernel
 def step_voltages(x, p, u, t, ts, y):
     """Advance x from t to t+ts with phase voltages u (float64[3], [V]) held constant.
 
@@ -428,7 +428,7 @@ def step_voltages(x, p, u, t, ts, y):
     _advance(x, p, z, z, levels, levels, False, t, ts, y)
 
 
-@njit(cache=True)
+@kernel
 def measure(x, p, m):
     """m = [i_a, i_b, i_c, v_dc, theta_M] at the sampling instant."""
     c, s = _angle_at(x[3], p)   # 2 libm calls, not 6, and none again in this tick's step

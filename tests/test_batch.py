@@ -187,13 +187,21 @@ def test_clock_reads_monotonic_nanoseconds():
 
 
 def test_clock_source_can_be_forced_and_is_checked():
+    from firmware import clock
     code = ("from firmware import clock; from hil.timing import clock_overhead_ns; "
             "print(clock.clock_source(), clock_overhead_ns()['min_ns'] > 0)")
     env = {**os.environ, "HIL_CLOCK": "clock_gettime"}
     out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
                          capture_output=True, text=True).stdout.split()
     assert out == ["clock_gettime", "True"]
-    bad = subprocess.run([sys.executable, "-c", code], env={**os.environ, "HIL_CLOCK": "sundial"},
+    bad_env = {**os.environ, "HIL_CLOCK": "sundial"}
+    message = "HIL_CLOCK: must be one of clock_gettime, tsc (or unset), got 'sundial'"
+    # the library warns and keeps the default choice; the command refuses, on one line
+    lib = subprocess.run([sys.executable, "-c", code], env=bad_env, check=True,
                          capture_output=True, text=True)
-    assert bad.returncode != 0
-    assert "HIL_CLOCK: must be one of clock_gettime, tsc, got 'sundial'" in bad.stderr
+    assert message in lib.stderr and "RuntimeWarning" in lib.stderr
+    assert lib.stdout.split()[0] in clock.SOURCES
+    cli = subprocess.run([sys.executable, "-m", "hil", "scenarios"], env=bad_env,
+                         capture_output=True, text=True)
+    assert cli.returncode == 2
+    assert cli.stderr == f"hil: {message}\n" and cli.stdout == ""

@@ -6,7 +6,7 @@ the firmware counted and whether it tripped (firmware/protection.py), and on the
 import numpy as np
 import pytest
 
-from firmware.board import (FAULT_ALIVE, FAULT_OVERCURRENT, FAULT_OVERSPEED, FAULT_SAMPLE_CRC,
+from firmware.board import (FAULT_OVERCURRENT, FAULT_OVERSPEED, FAULT_SAMPLE_CRC,
                             FAULT_UNDERVOLTAGE, FAULT_WATCHDOG)
 from hil.errors import ScenarioError
 from hil.faults import FaultPlan, FrameFaults, fault_override, parse_fault_option

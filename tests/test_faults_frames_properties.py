@@ -7,7 +7,6 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from hil.errors import HilError
-from hil.nodes.firmware_side import FirmwareSide
 from hil.nodes.inprocess import make_sides
 from hil.nodes.plant_side import BAD_CRC, LATCHED, STALE
 from hil.scenario import load_scenario

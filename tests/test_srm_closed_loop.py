@@ -93,7 +93,13 @@ def test_paper_gains_limit_cycle_at_100v():
                 "sensors.adc_vdc_range=200.0")
     assert np.max(np.abs(phase_voltages(s))) <= 100.0 + 1e-9
     t, error = s["t"], np.abs(s["w_M"] - s["ref"])
-    # a sustained oscillation: errors above 10 rad/s in most 100 ms windows after 0.5 s
+    # a sustained oscillation (the trajectory is chaotic: its details move with the last
+    # bits of the arithmetic, so the bounds are on its size, not on its shape): speed errors
+    # of "tens of rad/s" (PAPERS-NOTES), an RMS a hundred times the retuned loop's
+    # (0.015 rad/s), and no 100 ms window after 0.5 s in which it settles
+    rms, largest, _ = speed_figures(s)
     windows = [error[(t >= a) & (t < a + 0.1)].max() for a in np.arange(0.5, 2.0, 0.1)]
-    assert sum(w > 10.0 for w in windows) >= len(windows) // 2
+    print(f"paper gains at 100 V: rms {rms:.2f} rad/s, max {largest:.1f} rad/s, "
+          f"window maxima {min(windows):.1f}-{max(windows):.1f} rad/s")
+    assert largest > 10.0 and rms > 1.5
     assert min(windows) > 3.0  # it never settles

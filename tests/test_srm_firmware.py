@@ -7,7 +7,6 @@ behaviour is in tests/test_srm_closed_loop.py.
 """
 import math
 
-import numba
 import numpy as np
 import pytest
 from numba import njit

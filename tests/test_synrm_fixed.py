@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from firmware import purity
-from firmware.board import new_inputs, new_outputs
 from firmware.synrm.fixed_firmware import FIRMWARE
 from firmware.synrm.fixed_model import FixedModel, icbrt as model_icbrt
 from firmware.synrm.fixed_params import OVF_NAMES, OVF_SPEED, STATE_DTYPE, make_params

@@ -29,7 +29,7 @@ import numpy as np
 from firmware.board import adc_to_amps, adc_to_volts, count_delta, duty_to_compare
 from firmware.isr import isr
 from firmware.srm.memory import CURRENT_PERIOD
-from firmware.srm.sharing import TWO_PI, inductance, phase_angle, share
+from firmware.srm.sharing import TWO_PI, inductance_sc, phase_angle, phase_sincos, share
 
 HALF = np.float32(0.5)
 ZERO = np.float32(0.0)
@@ -92,12 +92,17 @@ def current_isr(inputs, state, params, outputs):
     if p.delta > ZERO and p.delta < limit:
         limit = p.delta
 
+    sin_phi = np.sin(phi)
+    cos_phi = np.cos(phi)
+    sin_adv = np.sin(phi_adv)
+    cos_adv = np.cos(phi_adv)
     for j in range(3):
         # model at the sampling angle (feedback terms) and at the advanced angle (reference)
-        q = phase_angle(phi, j)
-        l_j, k_j, _ = inductance(q, p.l0, p.l1, p.n_r_f)
+        s_j, c_j = phase_sincos(sin_phi, cos_phi, j)
+        l_j, k_j, _ = inductance_sc(s_j, c_j, p.l0, p.l1, p.n_r_f)
+        sa_j, ca_j = phase_sincos(sin_adv, cos_adv, j)
+        la_j, ka_j, kpa_j = inductance_sc(sa_j, ca_j, p.l0, p.l1, p.n_r_f)
         qa = phase_angle(phi_adv, j)
-        la_j, ka_j, kpa_j = inductance(qa, p.l0, p.l1, p.n_r_f)
         m_j, dm_j = share(qa, sign)
 
         i_ref = ZERO

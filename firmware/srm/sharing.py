@@ -5,7 +5,9 @@ phi = N_r * theta in [0, 2 pi), taken from the integer encoder count with a mask
 float32 never holds an absolute angle.
 
 Inductance model (3): L_j = l0 - l1 cos(phi_j), K_j = dL_j/dtheta = N_r l1 sin(phi_j),
-K_j' = dK_j/dtheta = N_r^2 l1 cos(phi_j), with phi_j = phi - (j-1) 2 pi/3.
+K_j' = dK_j/dtheta = N_r^2 l1 cos(phi_j), with phi_j = phi - (j-1) 2 pi/3. The current
+ISR takes sin and cos of phi once and rotates them by the phase shift (`phase_sincos`):
+two libm calls per angle instead of six (they were half the ISR's time).
 
 Sharing functions (28)-(30) with the corrections of PAPERS-NOTES:
 - the phase shift is a third of the rotor pole pitch (2 pi/3 electrical), matching K_j,
@@ -30,6 +32,8 @@ FALL_START = np.float32(2.0 * np.pi / 3.0)   # [rad el.] start of the falling ra
 ONE = np.float32(1.0)
 ZERO = np.float32(0.0)
 INV_RAMP = np.float32(3.0 / np.pi)  # [1/rad el.] 1 / ramp width
+COS_THIRD = np.float32(-0.5)                 # cos(2 pi/3) = cos(4 pi/3)
+SIN_THIRD = np.float32(np.sqrt(3.0) / 2.0)   # sin(2 pi/3) = -sin(4 pi/3)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -44,10 +48,24 @@ def phase_angle(phi, j):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def phase_sincos(s, c, j):
+    """(sin, cos) of phase j's angle phi - j 2 pi/3, from s, c = sin, cos of phi."""
+    if j == 0:
+        return s, c
+    if j == 1:
+        return COS_THIRD * s - SIN_THIRD * c, COS_THIRD * c + SIN_THIRD * s
+    return COS_THIRD * s + SIN_THIRD * c, COS_THIRD * c - SIN_THIRD * s
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def inductance(q, l0, l1, n_r):
     """(L [H], K [H/rad], K' [H/rad^2]) of a phase at electrical angle q [rad]."""
-    s = np.sin(q)
-    c = np.cos(q)
+    return inductance_sc(np.sin(q), np.cos(q), l0, l1, n_r)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def inductance_sc(s, c, l0, l1, n_r):
+    """`inductance` from s, c = sin, cos of the phase's electrical angle."""
     return l0 - l1 * c, n_r * l1 * s, n_r * n_r * l1 * c
 
 

@@ -1,0 +1,31 @@
+"""The plant's numba decorator: every motor, converter, mechanics and integrator kernel is
+compiled with it (cached, with floating-point contraction).
+
+Contraction lets LLVM fuse a*b + c into one FMA instruction: fewer instructions on the
+RK4 stages' dependency chains and one rounding instead of two (the average SRM tick
+13 % and the switching one 12 % faster, tools/bench_plant.py; every solve_ivp bound of
+tests/test_plant_*.py holds with the same margins). Nothing is reordered, so a run is
+still deterministic on one machine, and the bus and in-process runs stay bit-identical;
+a CPU without FMA gives results that differ in the last bits (as different libm builds
+already do for sin and cos). The sensors are not compiled with it: an ADC code is a
+rounding of m k + zero, and its boundaries should not move with the CPU.
+"""
+from numba import njit
+
+FASTMATH = {"contract"}  # numba takes a set (not a frozenset); never mutated
+
+
+def kernel(fn=None, **options):
+    """`njit(cache=True, fastmath={"contract"}, **options)`, bare or with options.
+
+    Except with inline="always": numba inlines such a kernel into its callers' IR, where it
+    takes the caller's flags, so it gets none of its own, and computes the same called on
+    its own (the Python loop calls `step`) or inlined (the compiled loops inline it, and
+    they have no flags): the bus, batch and Python runs stay bit-identical. Inlined into a
+    kernel (`_rates` into the integrators), it is contracted with it."""
+    options = {"cache": True, **options}
+    if options.get("inline") != "always":
+        options.setdefault("fastmath", set(FASTMATH))
+    if fn is None:
+        return njit(**options)
+    return njit(**options)(fn)
