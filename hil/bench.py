@@ -87,24 +87,32 @@ def bench_targets_and_plant(repeats: int, duration: float) -> tuple[dict, dict, 
     from hil.timing import isr_statistics
 
     targets, plant, isr = {}, {}, {}
-    for name in TARGET_SCENARIOS:
-        for model in MODELS:
-            scenario = load_scenario(name, _model_override(model) + [f"scenario.duration={duration}"])
-            factors = [run_batch(scenario).realtime_factor for _ in range(repeats)]
-            profile = {}
-            result = run_batch(scenario, profile=profile)
-            per_tick = {stage: ns / result.ticks for stage, ns in profile.items()}
-            targets[f"{name}/{model}"] = {"realtime_factor": statistics.median(factors),
-                                          "runs": factors, "per_tick_ns": per_tick}
-            motor = scenario.section("motor")["kind"]
-            plant[f"{motor}/{model}"] = {"ns_per_tick": per_tick["plant"],
-                                         "sample_ns_per_tick": per_tick["sample"],
-                                         "scenario": name}
-            if model == "average":
-                fw = scenario.section("firmware")["name"]
-                isr[fw] = {s["name"]: {"mean_ns": s["mean_ns"], "p99_9_ns": s["p99_9_ns"],
-                                       "max_ns": s["max_ns"], "calls": s["calls"]}
-                           for s in isr_statistics(result.timing, result.isr_specs)}
+    cases = {(name, model): load_scenario(name, _model_override(model) + [f"scenario.duration={duration}"])
+             for name in TARGET_SCENARIOS for model in MODELS}
+    for scenario in cases.values():
+        run_batch(scenario, ticks=1)   # loads the compiled loop
+    # the repeats go round the cases, so that a slow spell of the machine (a shared virtual
+    # machine has them, lasting seconds) lands on every case alike instead of on one
+    factors_of = {case: [] for case in cases}
+    for _ in range(repeats):
+        for case, scenario in cases.items():
+            factors_of[case].append(run_batch(scenario).realtime_factor)
+    for (name, model), scenario in cases.items():
+        factors = factors_of[(name, model)]
+        profile = {}
+        result = run_batch(scenario, profile=profile)
+        per_tick = {stage: ns / result.ticks for stage, ns in profile.items()}
+        targets[f"{name}/{model}"] = {"realtime_factor": statistics.median(factors),
+                                      "runs": factors, "per_tick_ns": per_tick}
+        motor = scenario.section("motor")["kind"]
+        plant[f"{motor}/{model}"] = {"ns_per_tick": per_tick["plant"],
+                                     "sample_ns_per_tick": per_tick["sample"],
+                                     "scenario": name}
+        if model == "average":
+            fw = scenario.section("firmware")["name"]
+            isr[fw] = {s["name"]: {"mean_ns": s["mean_ns"], "p99_9_ns": s["p99_9_ns"],
+                                   "max_ns": s["max_ns"], "calls": s["calls"]}
+                       for s in isr_statistics(result.timing, result.isr_specs)}
     # the fixed-point SynRM firmware's ISRs
     scenario = load_scenario("synrm-speed-step", ['firmware.name="synrm-liu-fixed"',
                                                   f"scenario.duration={duration}"])
