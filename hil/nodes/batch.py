@@ -5,8 +5,10 @@ Does per tick exactly what `hil.nodes.inprocess.run` does through `PlantSide`,
 functions: the plant's `measure`, `sensors.sample`, `frames.pack_plant_sample`; the
 firmware side's `_load_sample`, `_load_command`, the firmware's `tick`, `_emit`; the
 plant's `step`; `frames.gate_command_fields` for the latch (the fields that
-`frames.unpack_gate_command` reads: the loop sealed those bytes itself, their CRC cannot
-fail, see the latch in the template). DriveCommand(m) is packed
+`frames.unpack_gate_command` reads). The two frames that cross every tick, PlantSample
+and GateCommand, are read without their CRC check (`_load_sample(..., sealed=True)`, the
+latch): the loop sealed those bytes itself and nothing here injects faults, so the check
+could only pass (the Python and bus loops make it). DriveCommand(m) is packed
 from `HostSide.raw` and latched at tick 10 m (in-process the host's commands always
 arrive ahead of their millisecond, so the firmware's pending queue is never short).
 Frames go into a `FrameLog`'s arrays in canonical order, signal rows into arrays, so
@@ -120,7 +122,7 @@ def run_ticks(k0, k1, last_ms, ts, x, p, sp, rng, m, codes, y, gate, next_gate,
                 _log(log_tick, log_id, log_len, log_data, log_n, ms * SLOW,
                      DRIVE_COMMAND_ID, command_buf, DRIVE_COMMAND_LEN)
         # firmware: PlantSample(k) -> ISRs -> GateCommand(k) (+ DriveStatus on 1 kHz ticks)
-        _load_sample(sample_buf, inputs, fw_codes, k - 1)
+        _load_sample(sample_buf, inputs, fw_codes, k - 1, True)   # sealed just above
         inputs[0].cmd_fresh = 0
         if slow_tick:
             _load_command(command_buf, inputs)

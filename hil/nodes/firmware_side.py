@@ -26,16 +26,21 @@ MAX_PENDING = 8    # DriveCommands kept ahead of their millisecond
 
 
 @njit(cache=True, nogil=True, inline="always")  # inlined: the compiled loops call it every tick
-def _load_sample(buf, inputs, codes, last_tick):
+def _load_sample(buf, inputs, codes, last_tick, sealed=False):
     """PlantSample bytes -> input registers; returns the tick the firmware runs.
 
     -1: a short frame (runs nothing); -2: a stale frame (a tick not after `last_tick`, a
     late or repeated copy: runs nothing). A frame with a bad CRC runs the next tick
     (`last_tick + 1`) with `sample_ok = 0` and the previous codes: its bytes are not
-    trusted, not even its tick."""
+    trusted, not even its tick. sealed=True (the batch loop, which packed the frame itself
+    and injects no faults) skips the CRC check, which could only pass there: 5 % of that
+    loop's instructions."""
     if buf.shape[0] < frames.PLANT_SAMPLE_LEN:
         return np.int64(-1)
-    tick, ok = frames.unpack_plant_sample(buf, codes)
+    if sealed:
+        tick, ok = frames.plant_sample_fields(buf, codes), True
+    else:
+        tick, ok = frames.unpack_plant_sample(buf, codes)
     r = inputs[0]
     if not ok:
         r.tick = last_tick + 1

@@ -285,10 +285,17 @@ def unpack_plant_sample(buf, codes):
     """buf -> codes int32[6]; returns (tick, crc_ok). Short buffer: (0, False)."""
     if buf.shape[0] < PLANT_SAMPLE_LEN:
         return np.int64(0), False
+    return plant_sample_fields(buf, codes), _crc_ok(buf, PLANT_SAMPLE_LEN)
+
+
+@njit(cache=True, nogil=True)
+def plant_sample_fields(buf, codes):
+    """`unpack_plant_sample` without the checks, for a 16-byte PlantSample known to be
+    good (the caller sealed it): buf -> codes; returns the tick."""
     for ch in range(5):
         codes[ch] = _get_u16(buf, 4 + 2 * ch)
     codes[5] = buf[14]
-    return _get_u32(buf, 0), _crc_ok(buf, PLANT_SAMPLE_LEN)
+    return _get_u32(buf, 0)
 
 
 # ---------------------------------------------------------------------------------------
