@@ -15,9 +15,6 @@ local bus, over SocketCAN where the kernel has it; warm and cold numba caches), 
     bus            lock-step real-time factor over the local bus (plant node loop time)
     socketcan      the same over SocketCAN, or why not
     realtime       missed-deadline rate of a --realtime run
-    reference      [ns] a step of a fixed compiled workload (hil.nodes.spin_probe) at the
-                   start, after the batch figures and at the end: a slow spell of a shared
-                   machine shows as a larger figure (the batch figures scale with it)
     jitter         how often the machine stalls a running loop (gaps > 20 us between two
                    clock reads, per second): the floor under the real-time figure
     first_tick     `hil run` start -> first tick [s], warm and cold numba cache
@@ -253,21 +250,6 @@ def bench_realtime(duration: float) -> dict:
             "plant_wall_s": r["plant_wall_s"]}
 
 
-def bench_reference() -> dict:
-    """[ns] a step of spin_probe.reference_steps, a fixed compiled workload: the best and
-    the median of 7 runs of 100,000 steps (what this CPU gives at the moment)."""
-    from hil.nodes.spin_probe import reference_steps
-
-    steps = 100_000
-    reference_steps(10)  # compile or load
-    ns = []
-    for _ in range(7):
-        t0 = time.perf_counter_ns()
-        reference_steps(steps)
-        ns.append((time.perf_counter_ns() - t0) / steps)
-    return {"best_ns": min(ns), "median_ns": statistics.median(ns)}
-
-
 def bench_jitter(seconds: float) -> dict:
     """How often this machine takes the CPU away from a running process: a compiled loop
     that only reads CLOCK_MONOTONIC, on one core, records every gap longer than
@@ -387,9 +369,7 @@ def run_bench(*, quick: bool = False, cold: bool = True, say=lambda line: None) 
     t_start = time.perf_counter()
     res: dict = {"quick": quick, "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]}}
     say("batch: target scenarios, ISR and plant costs")
-    res["reference"] = {"start": bench_reference()}
     res["targets_batch"], res["plant"], res["isr"] = bench_targets_and_plant(repeats, dur)
-    res["reference"]["after_batch"] = bench_reference()
     res["clock"] = bench_clock()
     say("batch: every shipped scenario")
     res["batch"] = bench_batch([n for n, _ in list_scenarios()], 1 if quick else 3,
@@ -408,7 +388,6 @@ def run_bench(*, quick: bool = False, cold: bool = True, say=lambda line: None) 
     res["first_tick"] = bench_first_tick(cold)
     say("memory")
     res["memory"] = bench_memory(0.05 if quick else 1.0, 0.2 if quick else 4.0)
-    res["reference"]["end"] = bench_reference()
     res["checks"] = checks(res)
     res["bench_wall_s"] = time.perf_counter() - t_start
     return res
@@ -483,11 +462,6 @@ def format_table(res: dict) -> str:
     r = res["realtime"]
     add(f"--realtime 1.0x, {r['simulated_s']:g} s: {r['missed_deadlines']} of {r['ticks']} deadlines "
         f"missed ({100 * r['missed_fraction']:.3f} %)")
-    ref = res.get("reference")
-    if ref:
-        add("machine speed reference (a fixed compiled RK4 loop, ns a step, best / median; larger "
-            "in a slow spell): " + ", ".join(f"{when.replace('_', ' ')} {r['best_ns']:.1f} / "
-                                            f"{r['median_ns']:.1f}" for when, r in ref.items()))
     j = res.get("jitter")
     if j:
         add(f"machine jitter (a bare compiled loop on one core, {j['seconds']:g} s): "
@@ -508,17 +482,6 @@ def format_table(res: dict) -> str:
         verdict = {True: "met", False: "MISSED", None: "n/a"}[c["met"]]
         add(f"  {c['target']:48} {v:>10} {c['direction']} {c['limit']:<8g} {verdict}")
     return "\n".join(lines)
-
-
-def _reference_note(res: dict) -> str:
-    """The machine speed reference around the batch figures, as a sentence ('' if absent)."""
-    ref = res.get("reference", {})
-    if "start" not in ref or "after_batch" not in ref:
-        return ""
-    a, b = ref["start"]["best_ns"], ref["after_batch"]["best_ns"]
-    return (f" The machine speed reference read {a:.1f} ns a step before the batch figures and "
-            f"{b:.1f} ns after them (larger in a slow spell of the machine: the batch figures "
-            "scale with it).")
 
 
 def closing_note(res: dict) -> str:
@@ -543,8 +506,7 @@ def closing_note(res: dict) -> str:
                          "average model, 50 us RK4 sub-steps between PWM edges for the "
                          "switching one, root finds at diode events). Closing it needs the "
                          "firmware and the plant each cheaper again without giving up the "
-                         "timing of every ISR call or the accuracy bounds (docs/performance.md)."
-                         + _reference_note(res))
+                         "timing of every ISR call or the accuracy bounds (docs/performance.md).")
         elif t.startswith("lock-step"):
             b = res["breakdown"]
             pl, fw = b["plant"], b["firmware"]

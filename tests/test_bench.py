@@ -62,21 +62,6 @@ def test_the_jitter_probe_records_only_gaps_over_its_threshold_in_order():
     assert j["max_us"] >= j["p50_us"] >= 0
 
 
-def test_the_speed_reference_integrates_its_oscillator_and_is_timed():
-    """The reference workload is real work: its RK4 steps follow the damped oscillator
-    (scipy's solution), and bench_reference times it per step."""
-    from scipy.integrate import solve_ivp
-
-    from hil.nodes.spin_probe import reference_steps
-
-    w2, c = (2.0 * np.pi * 50.0) ** 2, 3.0
-    ref = solve_ivp(lambda t, y: [y[1], -w2 * y[0] - c * y[1] / (1.0 + y[0] ** 2)],
-                    (0.0, 0.05), [1.0, 0.0], method="DOP853", rtol=1e-11, atol=1e-12)
-    assert abs(reference_steps(5000) - ref.y[0, -1]) < 1e-6   # 5000 steps of 10 us
-    r = bench.bench_reference()
-    assert 0.0 < r["best_ns"] <= r["median_ns"] < 10_000.0
-
-
 def test_checks_and_table_cover_every_target(monkeypatch):
     """A results dict of the bench's shape: every target is checked and printed."""
     per_tick = dict.fromkeys(("sample", "firmware", "plant", "record"), 100.0)
@@ -100,8 +85,6 @@ def test_checks_and_table_cover_every_target(monkeypatch):
         "first_tick": {"warm_s": 2.0, "cold_s": 30.0},
         "memory": {"short_s": 1, "long_s": 4, "node_mb": [100, 100], "host_mb": [200, 210],
                    "node_growth_mb": 0.0, "signals_mb_long": 9.0},
-        "reference": {"start": {"best_ns": 35.0, "median_ns": 36.0},
-                      "end": {"best_ns": 52.5, "median_ns": 60.0}},
     }
     res["checks"] = bench.checks(res)
     verdict = {c["target"]: c["met"] for c in res["checks"]}
@@ -115,7 +98,6 @@ def test_checks_and_table_cover_every_target(monkeypatch):
     for c in res["checks"]:
         assert c["target"] in table
     assert "MISSED" in table and "not measured (no AF_CAN)" in table
-    assert "start 35.0 / 36.0, end 52.5 / 60.0" in table
     note = bench.closing_note(res)
     assert "switching" in note and "missed" in note  # the missed ones, with where time goes
     assert "hil run to first tick" not in note          # a met target gets no note
@@ -150,8 +132,7 @@ def test_quick_bench_end_to_end_has_every_figure(capsys):
     assert main(["bench", "--quick", "--no-cold", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     for key in ("isr", "plant", "batch", "targets_batch", "recording", "bus", "socketcan",
-                "breakdown", "realtime", "jitter", "reference", "first_tick", "memory", "checks",
-                "closing_note"):
+                "breakdown", "realtime", "jitter", "first_tick", "memory", "checks", "closing_note"):
         assert key in out, key
     assert {c["target"] for c in out["checks"]} >= {
         "--realtime missed deadlines [fraction]", "hil run to first tick, warm [s]"}
