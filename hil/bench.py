@@ -434,12 +434,13 @@ def format_table(res: dict) -> str:
     add("plant cost per tick, closed loop (integration / sensors, ns)")
     for key, p in res["plant"].items():
         add(f"  {key:18} {p['ns_per_tick']:8.0f} {p['sample_ns_per_tick']:8.0f}   ({p['scenario']})")
-    add("in-process batch, target scenarios (median x real time; per tick ns: "
-        "sample firmware plant record)")
+    add("in-process batch, target scenarios (median x real time, range of the runs; per tick "
+        "ns: sample firmware plant record)")
     for key, r in res["targets_batch"].items():
         t = r["per_tick_ns"]
-        add(f"  {key:28} {r['realtime_factor']:8.1f}x   {t['sample']:5.0f} {t['firmware']:5.0f} "
-            f"{t['plant']:5.0f} {t['record']:5.0f}")
+        runs = r.get("runs") or [r["realtime_factor"]]
+        add(f"  {key:28} {r['realtime_factor']:8.1f}x {min(runs):6.0f}-{max(runs):.0f}x   "
+            f"{t['sample']:5.0f} {t['firmware']:5.0f} {t['plant']:5.0f} {t['record']:5.0f}")
     add("in-process batch, every shipped scenario (x real time)")
     for name, r in res["batch"].items():
         add(f"  {name:32} {r['realtime_factor']:8.1f}x  {r['engine']}")
@@ -498,7 +499,11 @@ def closing_note(res: dict) -> str:
             total = sum(per.values())
             need = 1e9 * 100e-6 / c["limit"]  # [ns per tick] the target allows
             shares = ", ".join(f"{s} {v:.0f} ns ({100 * v / total:.0f} %)" for s, v in per.items())
-            notes.append(f"{t}: {c['value']:.0f}x; a tick costs {total:.0f} ns against the "
+            runs = res["targets_batch"][key].get("runs") or [c["value"]]
+            notes.append(f"{t}: {c['value']:.0f}x (median; runs {min(runs):.0f}-{max(runs):.0f}x: "
+                         "this shared machine has spells, seconds to minutes long, in which "
+                         "the same loop runs up to 40 % slower); a tick costs "
+                         f"{total:.0f} ns against the "
                          f"{need:.0f} ns the target allows: {shares}. 'firmware' is the ISRs (the "
                          "drive's own maths, most of it) plus the frame decode/encode and the "
                          "ISR timing record (two clock reads and a histogram update per call); "
