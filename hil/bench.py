@@ -161,11 +161,12 @@ def bench_recording(repeats: int, duration: float) -> dict:
 
 # Runs `hil run` in this very process, with two facts recorded on the side: the absolute
 # time of the first tick (the host's first PlantSample) and the peak resident memory of
-# this process (the host) and of its largest child (a node).
+# this process (the host; each node reports its own in run.nodes.ROLE.peak_rss_mb).
 _WRAPPER = r"""
-import json, resource, sys, time
+import json, sys, time
 import hil.run
 from hil.cli import main
+from hil.nodes.node_main import peak_rss_mb
 first = {}
 original = hil.run.host_loop
 def host_loop(*args, **kwargs):
@@ -177,8 +178,7 @@ def host_loop(*args, **kwargs):
 hil.run.host_loop = host_loop
 rc = main(sys.argv[1:])
 print("BENCH " + json.dumps({"rc": rc, "first_tick_time": first.get("t"),
-      "host_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
-      "node_rss_kb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}))
+      "host_rss_mb": peak_rss_mb()}))
 """
 
 
@@ -214,8 +214,9 @@ def hil_run(scenario: str, overrides, *, bus: str = "local", realtime: bool = Fa
         "missed_deadlines": plant.get("missed_deadlines"),
         "first_tick_s": None if first is None else first - started,
         "process_s": elapsed,
-        "host_rss_mb": facts.get("host_rss_kb", 0) / 1024,
-        "node_rss_mb": facts.get("node_rss_kb", 0) / 1024,
+        "host_rss_mb": facts.get("host_rss_mb") or 0.0,
+        "node_rss_mb": max((n.get("peak_rss_mb") or 0.0 for n in run.get("nodes", {}).values()),
+                           default=0.0),
     }
 
 

@@ -135,7 +135,7 @@ def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = F
                  "duplicate_gates": side.duplicate_gates, "faults": side.plan.record()}
         if scheduling:
             facts["scheduling"] = scheduling
-        _write_stats(parts, "plant", facts, locals().get("stats"))
+        _write_stats(parts, "plant", facts, locals().get("stats"), process=ready_line)
     return facts
 
 
@@ -170,7 +170,7 @@ def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool 
         if scheduling:
             facts["scheduling"] = scheduling
         facts.update(side.protection_counters())
-        _write_stats(parts, "firmware", facts, locals().get("stats"))
+        _write_stats(parts, "firmware", facts, locals().get("stats"), process=ready_line)
     return {}
 
 
@@ -181,8 +181,25 @@ def _write_profile(parts: Path, role: str, stages) -> None:
         (parts / f"{role}.profile.json").write_text(json.dumps(stages.as_dict()))
 
 
-def _write_stats(parts: Path, role: str, facts: dict, stats) -> None:
+def peak_rss_mb() -> float | None:
+    """[MB] this process's peak resident memory since it started its program (VmHWM of
+    /proc/self/status), or None where there is no /proc. Not getrusage's ru_maxrss: Linux
+    carries that across exec from the parent's memory (a child of a 500 MB process
+    reports at least 500 MB)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return None
+
+
+def _write_stats(parts: Path, role: str, facts: dict, stats, process: bool) -> None:
     data = dict(facts)
     if stats is not None:
         data.update(stats.as_dict())
+    if process:  # a node in a thread shares the host's memory: no figure of its own
+        data["peak_rss_mb"] = peak_rss_mb()
     (parts / f"{role}.stats.json").write_text(json.dumps(data))
