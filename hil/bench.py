@@ -501,10 +501,11 @@ def closing_note(res: dict) -> str:
             need = 1e9 * 100e-6 / c["limit"]  # [ns per tick] the target allows
             shares = ", ".join(f"{s} {v:.0f} ns ({100 * v / total:.0f} %)" for s, v in per.items())
             runs = res["targets_batch"][key].get("runs") or [c["value"]]
-            notes.append(f"{t}: {c['value']:.0f}x (median; runs {min(runs):.0f}-{max(runs):.0f}x: "
-                         "this shared machine has spells, seconds to minutes long, in which "
-                         "the same loop runs up to 40 % slower); a tick costs "
-                         f"{total:.0f} ns against the "
+            spread = ("; a spread this wide is the machine: a shared one has spells, seconds "
+                      "to minutes long, in which the same loop runs up to 40 % slower"
+                      if max(runs) > 1.2 * min(runs) else "")
+            notes.append(f"{t}: {c['value']:.0f}x (median; runs {min(runs):.0f}-{max(runs):.0f}x"
+                         f"{spread}); a tick costs {total:.0f} ns against the "
                          f"{need:.0f} ns the target allows: {shares}. 'firmware' is the ISRs (the "
                          "drive's own maths, most of it) plus the frame decode/encode and the "
                          "ISR timing record (two clock reads and a histogram update per call); "
