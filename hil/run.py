@@ -34,6 +34,7 @@ from hil.nodes.recorder import host_filters, host_loop, merge_trace, pace_for
 from hil.nodes.result import RunResult
 from hil.nodes.sink import read_rows
 from hil.wire.trace import TraceWriter
+from hil.wire.trace import warm_up as trace_warm_up
 
 PARTS = ".parts"  # the nodes' own recordings inside the output directory
 READY_TIMEOUT = 120.0  # [s] a node's start-up, numba compilation included (cold cache)
@@ -187,6 +188,9 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
                                                  options.realtime, options.profile))
             _start_process(plant_node, node_command("plant", scenario, spec, parts, ticks,
                                                     options.realtime, options.profile))
+            # the trace's formatters, while the nodes start: compiled on a cold cache
+            # (seconds) they would land in the run's wall time, at its end
+            trace_warm_up()
             _await_ready(fw_node, READY_TIMEOUT)
             _await_ready(plant_node, READY_TIMEOUT)
 

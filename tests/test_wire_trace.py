@@ -270,3 +270,19 @@ def test_bad_settings_are_refused_clearly(tmp_path):
     with pytest.raises(ValueError, match="x.unknown"):
         read_trace(tmp_path / "x.unknown")
     os.remove(tmp_path / "x.unknown")
+
+
+def test_warm_up_compiles_the_formatters_a_real_trace_uses(tmp_path):
+    """`hil run` warms the trace formatters up before its clock starts: the warm-up must
+    compile the very signatures a trace write calls, or the write compiles again (seconds
+    on a cold cache, inside the run's wall time)."""
+    from hil.wire import trace as trace_module
+
+    trace_module.warm_up()
+    before = (set(trace_module._format_log.signatures), set(trace_module._format_blf.signatures))
+    with trace_module.TraceWriter(tmp_path) as t:
+        t.record(1, f.GATE_COMMAND_ID, bytes(12))
+        t.record(1, f.DRIVE_COMMAND_ID, bytes(8))
+    after = (set(trace_module._format_log.signatures), set(trace_module._format_blf.signatures))
+    assert after == before and all(len(s) >= 1 for s in before)
+    assert (tmp_path / "trace.log").read_text().count("\n") == 2

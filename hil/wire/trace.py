@@ -308,6 +308,16 @@ class FrameRecorder:
         return False
 
 
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the frame formatters, with the argument types
+    `FrameRecorder.flush` gives them, formatting nothing: about 4 s on a cold cache, which
+    a caller that times its run (`hil run`) does before its clock starts."""
+    r = FrameRecorder([])
+    args = (r._t_ns, r._ids, r._flags, r._lengths, r._data, 0)
+    _format_log(*args, r._channel_bytes, np.zeros(1, np.uint8))
+    _format_blf(*args, 1, np.zeros(1, np.uint8))
+
+
 class TraceWriter(FrameRecorder):
     """`trace.log` and `trace.blf` of a run in `out_dir`, frames stamped `t0 + tick * ts`.
 
