@@ -41,11 +41,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def environment_error() -> str | None:
-    """One line naming a bad HIL_* environment value the firmware runtime reads at import."""
+    """One line naming a bad HIL_* environment value (HIL_CLOCK, read by the firmware
+    runtime at import; HIL_RT_PRIORITY, by a real-time node), or None."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # reported here, on one line
         from firmware import clock
-    return clock.setting_error()
+    from hil.nodes.node_main import rt_priority_setting
+
+    return clock.setting_error() or rt_priority_setting()[1]
 
 
 def main(argv=None) -> int:

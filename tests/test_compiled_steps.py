@@ -255,7 +255,13 @@ def test_a_real_time_node_asks_for_sched_fifo_and_says_what_it_got():
     else:
         assert got.startswith("SCHED_OTHER (SCHED_FIFO refused: ") and int(policy) == os.SCHED_OTHER
     assert ask("0") == ["SCHED_OTHER", str(os.SCHED_OTHER)]
-    assert ask("high")[0] == "SCHED_OTHER (HIL_RT_PRIORITY is not an integer)"
+    message = "HIL_RT_PRIORITY: must be an integer from 0 (do not ask) to 99, got 'high'"
+    assert ask("high")[0] == f"SCHED_OTHER ({message})"   # a node started by hand
+    # the command refuses it before anything runs, on one line
+    cli = subprocess.run([sys.executable, "-m", "hil", "run", "--no-plot"], capture_output=True,
+                         text=True, env=dict(os.environ, HIL_RT_PRIORITY="high"))
+    assert cli.returncode == 2 and cli.stderr == f"hil: {message}\n"
+    assert ask("100")[0].startswith("SCHED_OTHER (HIL_RT_PRIORITY: must be an integer")
 
 
 def test_a_node_loop_runs_without_gc_pauses_and_restores_the_collector():

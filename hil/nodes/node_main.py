@@ -63,16 +63,31 @@ def warm_up(scenario) -> None:
 RT_PRIORITY = 50  # SCHED_FIFO priority of a real-time node (HIL_RT_PRIORITY; 0: do not ask)
 
 
+def rt_priority_setting() -> tuple[int, str | None]:
+    """(the SCHED_FIFO priority HIL_RT_PRIORITY asks for, or RT_PRIORITY; one line naming
+    what is wrong with its value, or None). The `hil` command refuses a bad value (exit
+    2) before anything runs."""
+    raw = os.environ.get("HIL_RT_PRIORITY", "").strip()
+    if not raw:
+        return RT_PRIORITY, None
+    try:
+        priority = int(raw)
+    except ValueError:
+        priority = -1
+    if not 0 <= priority <= 99:
+        return 0, f"HIL_RT_PRIORITY: must be an integer from 0 (do not ask) to 99, got {raw!r}"
+    return priority, None
+
+
 def realtime_scheduling() -> str:
     """Ask for SCHED_FIFO for this node's process (a real-time run): a woken node then
     preempts whatever else runs on its core (the host, other jobs) instead of waiting
     for its turn. Granted to root or CAP_SYS_NICE; else the run goes on as it is. The
     kernel's RT throttling (sched_rt_runtime_us) still leaves the others their share.
     Returns what the node got, for its stats."""
-    try:
-        priority = int(os.environ.get("HIL_RT_PRIORITY", RT_PRIORITY))
-    except ValueError:
-        return "SCHED_OTHER (HIL_RT_PRIORITY is not an integer)"
+    priority, error = rt_priority_setting()
+    if error:
+        return f"SCHED_OTHER ({error})"
     if priority <= 0 or not hasattr(os, "sched_setscheduler"):
         return "SCHED_OTHER"
     try:
