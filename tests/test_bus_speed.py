@@ -125,8 +125,8 @@ def test_merged_node_logs_are_the_in_process_trace(tmp_path, monkeypatch, window
     class Trace:
         rows = []
 
-        def record(self, tick, can_id, data):
-            self.rows.append((tick, can_id, bytes(data)))
+        def record_ticks(self, ticks, ids, lengths, data):
+            self.rows += [(int(t), int(i), bytes(d[:n])) for t, i, n, d in zip(ticks, ids, lengths, data)]
 
     trace = Trace()
     counts = merge_trace(tmp_path, trace)

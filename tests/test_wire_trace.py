@@ -286,3 +286,51 @@ def test_warm_up_compiles_the_formatters_a_real_trace_uses(tmp_path):
     after = (set(trace_module._format_log.signatures), set(trace_module._format_blf.signatures))
     assert after == before and all(len(s) >= 1 for s in before)
     assert (tmp_path / "trace.log").read_text().count("\n") == 2
+
+
+def _as_arrays(frames):
+    ticks = np.array([t for t, _, _ in frames], dtype=np.int64)
+    ids = np.array([i for _, i, _ in frames], dtype=np.int64)
+    lengths = np.array([len(p) for _, _, p in frames], dtype=np.int64)
+    data = np.zeros((len(frames), 16), dtype=np.uint8)
+    for row, (_, _, p) in enumerate(frames):
+        data[row, :len(p)] = np.frombuffer(p, np.uint8)
+    return ticks, ids, lengths, data
+
+
+def test_bulk_recording_writes_the_same_bytes_as_frame_by_frame(tmp_path, mix):
+    """record_ticks (the path hil run's trace merge and FrameLog.write_trace take) gives
+    byte-identical .log and .blf files to a record call per frame, across flushes and
+    with batches that straddle the buffer's capacity."""
+    one, bulk = tmp_path / "one", tmp_path / "bulk"
+    one.mkdir()
+    bulk.mkdir()
+    record(one, mix)
+    ticks, ids, lengths, data = _as_arrays(mix)
+    with TraceWriter(bulk, capacity=CAPACITY) as writer:
+        for lo, hi in ((0, 7), (7, 7), (7, 1234), (1234, len(mix))):  # 0, 1 and many flushes
+            writer.record_ticks(ticks[lo:hi], ids[lo:hi], lengths[lo:hi], data[lo:hi])
+    for name in ("trace.log", "trace.blf"):
+        assert (bulk / name).read_bytes() == (one / name).read_bytes(), name
+    assert writer.frames_written == len(mix)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda t, i, n, d: n.__setitem__(5, 9) or i.__setitem__(5, 0x100), "classic CAN frame 0x100 has 9 bytes"),
+    (lambda t, i, n, d: n.__setitem__(5, 10) or i.__setitem__(5, 0x020), "not a CAN FD length"),
+    (lambda t, i, n, d: t.__setitem__(5, -1), "negative tick"),
+    (lambda t, i, n, d: i.__setitem__(5, 1 << 29), "29-bit"),
+    (lambda t, i, n, d: n.__setitem__(5, 17), "frame 5 has length 17, its data row 16 bytes"),
+])
+def test_bad_frames_in_bulk_are_refused_clearly_and_none_recorded(tmp_path, mix, change, message):
+    ticks, ids, lengths, data = _as_arrays(mix[:20])
+    change(ticks, ids, lengths, data)
+    with TraceWriter(tmp_path) as writer:
+        with pytest.raises(ValueError, match=message):
+            writer.record_ticks(ticks, ids, lengths, data)
+    assert writer.frames_written == 0
+    assert (tmp_path / "trace.log").read_text() == ""
+    good = _as_arrays(mix[:20])
+    with TraceWriter(tmp_path) as writer:
+        with pytest.raises(ValueError, match="one row per frame"):
+            writer.record_ticks(good[0], good[1][:3], good[2], good[3])

@@ -242,6 +242,6 @@ def merge_trace(parts, trace, roles=("host", "plant", "firmware")) -> dict:
         known = rank < len(_RANK)
         every, rank = every[known], rank[known]
         order = np.lexsort((np.arange(len(every)), rank, every["tick"]))  # stable in (tick, rank)
-        for rec in every[order]:
-            trace.record(int(rec["tick"]), int(rec["can_id"]), rec["data"][:rec["length"]])
+        every = every[order]
+        trace.record_ticks(every["tick"], every["can_id"], every["length"], every["data"])
     return counts

@@ -84,9 +84,9 @@ class FrameLog:
         """trace.log and trace.blf of these frames in out_dir (virtual timestamps)."""
         from hil.wire.trace import TraceWriter
 
+        n = self.n
         with TraceWriter(out_dir, channel=channel, ts=ts) as writer:
-            for i in range(self.n):
-                writer.record(int(self.tick[i]), int(self.can_id[i]), self.data[i, :self.length[i]])
+            writer.record_ticks(self.tick[:n], self.can_id[:n], self.length[:n], self.data[:n])
 
 
 @dataclass

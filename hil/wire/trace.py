@@ -269,6 +269,54 @@ class FrameRecorder:
         if self._n == self.capacity:
             self.flush()
 
+    def record_many_ns(self, t_ns, ids, lengths, data) -> None:
+        """Record n frames at once, in order: t_ns int[n] [ns], ids int[n], lengths int[n],
+        data uint8[n, >= the longest]; the FD and BRS flags as `record_ns` gives them by
+        default. Checked as `record_ns` checks each frame, all before any is recorded:
+        one bad frame records none of them. A trace of a run is a few frames a tick, so
+        this is the path that writes it (numpy copies instead of a Python call a frame)."""
+        if self.closed:
+            raise ValueError("trace: record on a closed recorder")
+        t_ns = np.asarray(t_ns, dtype=np.int64)
+        ids = np.asarray(ids, dtype=np.int64)
+        lengths = np.asarray(lengths, dtype=np.int64)
+        data = np.asarray(data, dtype=np.uint8)
+        n = len(t_ns)
+        if len(ids) != n or len(lengths) != n or data.ndim != 2 or data.shape[0] != n:
+            raise ValueError(f"trace: {n} timestamps, {len(ids)} ids, {len(lengths)} lengths "
+                             f"and data of shape {data.shape}: one row per frame")
+        if n == 0:
+            return
+        is_fd = lengths > 8
+        brs = is_fd.copy()
+        for frame_id, spec in FRAMES.items():
+            hit = ids == frame_id
+            is_fd[hit] = spec[2]
+            brs[hit] = spec[3]
+        bad = ((lengths > 8) & ~is_fd) | (is_fd & ~np.isin(lengths, list(_FD_LENGTHS))) \
+            | (ids < 0) | (ids > 0x1FFFFFFF) | (t_ns < 0) | (lengths < 0) | (lengths > data.shape[1])
+        if bad.any():
+            i = int(np.argmax(bad))
+            if lengths[i] > data.shape[1] or lengths[i] < 0:
+                raise ValueError(f"trace: frame {i} has length {lengths[i]}, its data row "
+                                 f"{data.shape[1]} bytes")
+            self.record_ns(int(t_ns[i]), int(ids[i]), data[i, :lengths[i]])  # raises its error
+        flags = np.where(is_fd, _FD, 0) | np.where(is_fd & brs, _BRS, 0)
+        width = min(data.shape[1], self._data.shape[1])
+        at = 0
+        while at < n:
+            k = self._n
+            m = min(n - at, self.capacity - k)
+            self._t_ns[k:k + m] = t_ns[at:at + m]
+            self._ids[k:k + m] = ids[at:at + m]
+            self._flags[k:k + m] = flags[at:at + m]
+            self._lengths[k:k + m] = lengths[at:at + m]
+            self._data[k:k + m, :width] = data[at:at + m, :width]
+            self._n = k + m
+            at += m
+            if self._n == self.capacity:
+                self.flush()
+
     def flush(self) -> None:
         """Format the buffered frames, write them and flush both files to the OS."""
         n = self._n
@@ -321,7 +369,8 @@ def warm_up() -> None:
 class TraceWriter(FrameRecorder):
     """`trace.log` and `trace.blf` of a run in `out_dir`, frames stamped `t0 + tick * ts`.
 
-    Use as a context manager (or call `close()`); `record(tick, frame_id, data)` per frame.
+    Use as a context manager (or call `close()`); `record(tick, frame_id, data)` per frame,
+    `record_ticks(ticks, ids, lengths, data)` for many.
     """
 
     def __init__(self, out_dir, *, channel: str = "vcan0", ts: float = TS, t0: float = T0,
@@ -351,6 +400,13 @@ class TraceWriter(FrameRecorder):
             raise ValueError(f"trace: negative tick {tick}")
         self.record_ns(self.t0_ns + int(tick) * self.ts_ns, frame_id, data, is_fd,
                        bitrate_switch)
+
+    def record_ticks(self, ticks, ids, lengths, data) -> None:
+        """`record_many_ns` with ticks (int[n], >= 0) for timestamps."""
+        ticks = np.asarray(ticks, dtype=np.int64)
+        if len(ticks) and ticks.min() < 0:
+            raise ValueError(f"trace: negative tick {int(ticks.min())}")
+        self.record_many_ns(self.t0_ns + ticks * self.ts_ns, ids, lengths, data)
 
 
 def read_trace(path) -> list:
