@@ -49,6 +49,8 @@ TARGET_FIRST_TICK = 3.0          # [s] `hil run` to the first tick, warm numba c
 TARGET_RECORDING_COST = 0.20     # fraction of the batch real-time factor
 
 TARGET_SCENARIOS = ("srm-loria", "synrm-speed-step")
+TARGET_ROUNDS = 15       # batch target runs per case (medians), ...
+TARGET_SPACING_S = 2.0   # [s] ... this far apart: spread over half a minute
 MODELS = ("average", "switching")
 
 
@@ -80,8 +82,13 @@ def bench_batch(names, repeats: int, max_duration: float | None) -> dict:
     return out
 
 
-def bench_targets_and_plant(repeats: int, duration: float) -> tuple[dict, dict, dict]:
-    """(batch factors of the target scenarios per model, plant ns/tick, ISR ns/call)."""
+def bench_targets_and_plant(repeats: int, duration: float, spacing: float = 0.0) -> tuple[dict, dict, dict]:
+    """(batch factors of the target scenarios per model, plant ns/tick, ISR ns/call).
+
+    `repeats` rounds over the four cases, `spacing` [s] apart: a round takes a few tens
+    of milliseconds, and this shared machine has slow spells of seconds to minutes, so
+    rounds spread over half a minute give the medians of the machine as it usually is
+    rather than of one moment of it."""
     from hil.nodes.batch import run_batch
     from hil.scenario import load_scenario
     from hil.timing import isr_statistics
@@ -94,7 +101,9 @@ def bench_targets_and_plant(repeats: int, duration: float) -> tuple[dict, dict, 
     # the repeats go round the cases, so that a slow spell of the machine (a shared virtual
     # machine has them, lasting seconds) lands on every case alike instead of on one
     factors_of = {case: [] for case in cases}
-    for _ in range(repeats):
+    for r in range(repeats):
+        if r and spacing > 0.0:
+            time.sleep(spacing)
         for case, scenario in cases.items():
             factors_of[case].append(run_batch(scenario).realtime_factor)
     for (name, model), scenario in cases.items():
@@ -370,7 +379,8 @@ def run_bench(*, quick: bool = False, cold: bool = True, say=lambda line: None) 
     t_start = time.perf_counter()
     res: dict = {"quick": quick, "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]}}
     say("batch: target scenarios, ISR and plant costs")
-    res["targets_batch"], res["plant"], res["isr"] = bench_targets_and_plant(repeats, dur)
+    res["targets_batch"], res["plant"], res["isr"] = bench_targets_and_plant(
+        1 if quick else TARGET_ROUNDS, dur, 0.0 if quick else TARGET_SPACING_S)
     res["clock"] = bench_clock()
     say("batch: every shipped scenario")
     res["batch"] = bench_batch([n for n, _ in list_scenarios()], 1 if quick else 3,
