@@ -163,6 +163,20 @@ def _format_blf(t_ns, ids, flags, lengths, data, n, channel, out):
     return pos
 
 
+def _frame_error(t_ns: int, frame_id: int, length: int, is_fd: bool) -> str | None:
+    """One line naming what makes a frame unrecordable, or None."""
+    if length > 8 and not is_fd:
+        return f"trace: classic CAN frame 0x{frame_id:03X} has {length} bytes (at most 8)"
+    if is_fd and length not in _FD_LENGTHS:
+        return (f"trace: CAN FD frame 0x{frame_id:03X} has {length} bytes, "
+                f"not a CAN FD length {sorted(_FD_LENGTHS)}")
+    if not 0 <= frame_id <= 0x1FFFFFFF:
+        return f"trace: frame id {frame_id:#x} out of the 29-bit range"
+    if t_ns < 0:
+        return f"trace: negative timestamp {t_ns} ns"
+    return None
+
+
 class _BulkBLFWriter(BLFWriter):
     """python-can's BLFWriter fed with objects formatted in bulk.
 
@@ -246,16 +260,9 @@ class FrameRecorder:
                 is_fd = spec[2] if spec is not None else length > 8
             if bitrate_switch is None:
                 bitrate_switch = spec[3] if spec is not None else is_fd
-        if length > 8 and not is_fd:
-            raise ValueError(f"trace: classic CAN frame 0x{frame_id:03X} has {length} bytes "
-                             f"(at most 8)")
-        if is_fd and length not in _FD_LENGTHS:
-            raise ValueError(f"trace: CAN FD frame 0x{frame_id:03X} has {length} bytes, "
-                             f"not a CAN FD length {sorted(_FD_LENGTHS)}")
-        if not 0 <= frame_id <= 0x1FFFFFFF:
-            raise ValueError(f"trace: frame id {frame_id:#x} out of the 29-bit range")
-        if t_ns < 0:
-            raise ValueError(f"trace: negative timestamp {t_ns} ns")
+        error = _frame_error(t_ns, frame_id, length, is_fd)
+        if error:
+            raise ValueError(error)
         k = self._n
         self._t_ns[k] = t_ns
         self._ids[k] = frame_id
@@ -300,7 +307,7 @@ class FrameRecorder:
             if lengths[i] > data.shape[1] or lengths[i] < 0:
                 raise ValueError(f"trace: frame {i} has length {lengths[i]}, its data row "
                                  f"{data.shape[1]} bytes")
-            self.record_ns(int(t_ns[i]), int(ids[i]), data[i, :lengths[i]])  # raises its error
+            raise ValueError(_frame_error(int(t_ns[i]), int(ids[i]), int(lengths[i]), bool(is_fd[i])))
         flags = np.where(is_fd, _FD, 0) | np.where(is_fd & brs, _BRS, 0)
         width = min(data.shape[1], self._data.shape[1])
         at = 0
