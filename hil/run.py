@@ -188,9 +188,10 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
                                                  options.realtime, options.profile))
             _start_process(plant_node, node_command("plant", scenario, spec, parts, ticks,
                                                     options.realtime, options.profile))
-            # the trace's formatters, while the nodes start: compiled on a cold cache
-            # (seconds) they would land in the run's wall time, at its end
+            # what the host compiles (on a cold cache: seconds), while the nodes start,
+            # not in the run's wall time: the trace's formatters, the DriveCommand packer
             trace_warm_up()
+            host.command(0)
             _await_ready(fw_node, READY_TIMEOUT)
             _await_ready(plant_node, READY_TIMEOUT)
 
