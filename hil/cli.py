@@ -46,7 +46,7 @@ def environment_error() -> str | None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # reported here, on one line
         from firmware import clock
-    from hil.nodes.node_main import rt_priority_setting
+    from hil.environment import rt_priority_setting
 
     return clock.setting_error() or rt_priority_setting()[1]
 

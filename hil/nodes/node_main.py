@@ -23,6 +23,7 @@ import numpy as np
 
 from hil.bus.transport import open_bus
 from hil.drives import firmware_for
+from hil.environment import rt_priority_setting
 from hil.faults import FaultPlan
 from hil.nodes.bus_nodes import SentFrames, StageProfile, firmware_loop, plant_loop
 from hil.nodes.compiled_steps import FirmwareStep, PlantStep
@@ -58,25 +59,6 @@ def warm_up(scenario) -> None:
         if PlantStep.unsupported(plant) is None:
             PlantStep(plant, RowSink(tmp, "plant", plant.signal_names),
                       SentFrames(tmp, "plant")).warm_up(fw.gate_buf.copy())
-
-
-RT_PRIORITY = 50  # SCHED_FIFO priority of a real-time node (HIL_RT_PRIORITY; 0: do not ask)
-
-
-def rt_priority_setting() -> tuple[int, str | None]:
-    """(the SCHED_FIFO priority HIL_RT_PRIORITY asks for, or RT_PRIORITY; one line naming
-    what is wrong with its value, or None). The `hil` command refuses a bad value (exit
-    2) before anything runs."""
-    raw = os.environ.get("HIL_RT_PRIORITY", "").strip()
-    if not raw:
-        return RT_PRIORITY, None
-    try:
-        priority = int(raw)
-    except ValueError:
-        priority = -1
-    if not 0 <= priority <= 99:
-        return 0, f"HIL_RT_PRIORITY: must be an integer from 0 (do not ask) to 99, got {raw!r}"
-    return priority, None
 
 
 def realtime_scheduling() -> str:
