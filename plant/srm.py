@@ -243,6 +243,12 @@ def _rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
     return z1, rotate(c, s, nr * (z1[4] - z[4]))
 
 
+@kernel(inline="always")   # into `_exp_rk4` (a call would pass its tuples through memory)
+def _rests(k, a, zz, b0, b1, b2):
+    """The phases' rests R_j = psi_j' + a_j psi_j - b_j of `_exp_rk4` at stage state zz."""
+    return k[0] + a[0] * zz[0] - b0, k[1] + a[1] * zz[1] - b1, k[2] + a[2] * zz[2] - b2
+
+
 @kernel
 def _exp_rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
     """`_rk4` with the exponential (Lawson) RK4 on the phase fluxes, about the frozen
@@ -267,16 +273,12 @@ def _exp_rk4(z, cs, h, q, mc, u0, u1, u2, c0, c1, c2, steps_part):
           z[3] + hh * k1[3], z[4] + hh * k1[4], z[5] + hh * k1[5], z[6] + hh * k1[6], 0.0)
     c_, s_ = rotate(c, s, nr * hh * k1[4])
     k2 = _rates(z2, c_, s_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0]
-    r20 = k2[0] + a[0] * z2[0] - b0
-    r21 = k2[1] + a[1] * z2[1] - b1
-    r22 = k2[2] + a[2] * z2[2] - b2
+    r20, r21, r22 = _rests(k2, a, z2, b0, b1, b2)
     z3 = (z2[0] + hh * r20, z2[1] + hh * r21, z2[2] + hh * r22,
           z[3] + hh * k2[3], z[4] + hh * k2[4], z[5] + hh * k2[5], z[6] + hh * k2[6], 0.0)
     c_, s_ = rotate(c, s, nr * hh * k2[4])
     k3 = _rates(z3, c_, s_, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0]
-    r30 = k3[0] + a[0] * z3[0] - b0
-    r31 = k3[1] + a[1] * z3[1] - b1
-    r32 = k3[2] + a[2] * z3[2] - b2
+    r30, r31, r32 = _rests(k3, a, z3, b0, b1, b2)
     e0 = f0[2] * z[0] + f0[3] * b0   # the frozen part's solution over the whole step
     e1 = f1[2] * z[1] + f1[3] * b1
     e2 = f2[2] * z[2] + f2[3] * b2
