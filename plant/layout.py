@@ -6,6 +6,7 @@ Every motor kernel (`plant.srm.step`, `plant.synrm.step`) takes the same layout:
     p[CONV  : CONV+8]        converter block (P_VDC, P_COUNTS, P_MODEL, P_HMAX)
     p[MECH  : MECH+8]        mechanics block (P_J, P_B, P_ROTOR, P_DRIVEN_SPEED, P_THETA0)
     p[LOAD  : LOAD+4]        load block (P_LOAD_CONST, P_LOAD_VISC, P_LOAD_QUAD, P_NSTEPS)
+    p[MEMO  : MEMO+4]        not parameters: the kernels' angle memo (plant.angle_memo)
     p[STEPS : STEPS+n]       load step times [s], increasing
     p[STEPS+n : STEPS+2n]    cumulative load torque from each step time on [N m]
 
@@ -18,7 +19,8 @@ MOTOR = 0
 CONV = 8
 MECH = 16
 LOAD = 24
-STEPS = 28
+MEMO = 28
+STEPS = 32
 
 # converter block
 P_VDC = CONV + 0        # [V] DC-bus voltage
@@ -39,6 +41,11 @@ P_LOAD_VISC = LOAD + 1   # [N m s]
 P_LOAD_QUAD = LOAD + 2   # [N m s^2]
 P_NSTEPS = LOAD + 3      # number of load steps
 
+# angle memo block (written by the kernels; NaN theta: empty)
+P_MEMO_THETA = MEMO + 0  # [rad] the mechanical angle the memo holds
+P_MEMO_COS = MEMO + 1    # cosine of the electrical angle there
+P_MEMO_SIN = MEMO + 2    # sine of the electrical angle there
+
 MODEL_AVERAGE = 0
 MODEL_SWITCHING = 1
 ROTOR_FREE = 0
@@ -55,5 +62,6 @@ def assemble(motor_block, converter_block, mechanics_block, load_block, steps_bl
         if block.shape != (size,):
             raise ValueError(f"packed block at offset {start}: need {size} values, got shape {block.shape}")
         p[start:start + size] = block
+    p[P_MEMO_THETA] = np.nan
     p[STEPS:] = steps_block
     return p

@@ -28,9 +28,9 @@ voltage output, is 0.
 
 State x = [i_a, i_b, i_c, w_M, theta_M] (currents for both flux models; a tick converts to
 flux linkages at its start and back at its end). The angle n_r theta enters only through
-its cosine and sine: they are computed once per tick and carried through every RK4 stage
-and sub-step by `plant.integrate.rotate` (small exact rotations), so a derivative costs no
-libm call.
+its cosine and sine: they are carried through every RK4 stage and sub-step by
+`plant.integrate.rotate` (small exact rotations), so a derivative costs no libm call, and
+from tick to tick by the angle memo in p (`plant.angle_memo`), so a tick costs none either.
 
 Integrators (`_step`): the average model takes the tick in one exponential RK4 step
 (`_exp_rk4`): RK4 on the mechanics and, on each phase flux, dpsi/dt = -a psi + b + R with
@@ -50,6 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant import layout as L
+from plant.angle_memo import angle_cs, keep_angle
 from plant.converters import bridge_schedule, levels_at, mean_levels, next_edge
 from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, decay_factors, illinois_update,
                              n_substeps, rk4_combine8, rotate, secant_point)
@@ -390,7 +391,7 @@ def _advance(x, p, a, b, v_in, v_out, t, ts, y):
     q = _constants(p)
     mc = mechanics_constants(p)
     nr = q[Q_NR]
-    cs = (math.cos(nr * x[4]), math.sin(nr * x[4]))   # the tick's only libm trig calls
+    cs = angle_cs(x[4], nr, p)   # the previous tick's pair (plant.angle_memo)
     ind, _ = _inductances_cs(q, cs[0], cs[1])   # currents -> flux linkages
     if saturating:
         z = (_sat_flux(x[0], ind[0], psi_s), _sat_flux(x[1], ind[1], psi_s),
@@ -424,6 +425,7 @@ def _advance(x, p, a, b, v_in, v_out, t, ts, y):
         x[2] = z[2] / ind[2]
     x[3] = z[3]
     x[4] = z[4]
+    keep_angle(p, z[4], cs[0], cs[1])
     y[0] = acc0 / ts
     y[1] = acc1 / ts
     y[2] = acc2 / ts

@@ -30,9 +30,10 @@ not checked against the rails (its diode could conduct again at high speed): a k
 simplification of the switch-off transient.
 
 State x = [i_d, i_q, w_M, theta_M]. Kernels: `step`, `step_voltages`, `measure`.
-The electrical angle enters through its cosine and sine only: computed once per tick (and
-per diode configuration) and carried through the RK4 stages and sub-steps by
-`plant.integrate.rotate`; the phase angles theta_e -+ 2 pi/3 are fixed rotations of it.
+The electrical angle enters through its cosine and sine only: carried through the RK4
+stages and sub-steps by `plant.integrate.rotate` and from tick to tick by the angle memo
+in p (`plant.angle_memo`; libm again after each diode segment); the phase angles
+theta_e -+ 2 pi/3 are fixed rotations of it.
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant import layout as L
+from plant.angle_memo import angle_cs, keep_angle
 from plant.converters import inverter_schedule, levels_at, mean_levels, next_edge
 from plant.integrate import (ROOT_MAX_ITER, ROOT_TOL, axpy8, illinois_update, n_substeps,
                              rk4_combine8, rotate, secant_point)
@@ -59,13 +61,6 @@ P_RS = L.MOTOR + 0   # [ohm]
 P_LD = L.MOTOR + 1   # [H]
 P_LQ = L.MOTOR + 2   # [H]
 P_P0 = L.MOTOR + 3   # poles
-# not parameters: the memo of `_angle_at` (theta_M and the libm cosine and sine of theta_e
-# there; NaN: empty). `measure` fills it, `step` finds it: the state does not change between
-# the sample and the step of a tick, so the tick needs one libm sincos, not two.
-P_MEMO_THETA = L.MOTOR + 5   # [rad]
-P_MEMO_COS = L.MOTOR + 6
-P_MEMO_SIN = L.MOTOR + 7
-
 # [s] longest RK4 sub-step per converter model (L_q/r_s = 34 ms): one step per tick at the
 # scenarios' speeds, and at most ANGLE_STEP_MAX of electrical angle per step (the dq
 # equations turn with w_e: at 150 rad/s a 100 us step puts the speed 1.25e-6 rad/s off
@@ -110,7 +105,6 @@ class SynrmParams:
         block[P_LD] = self.l_d
         block[P_LQ] = self.l_q
         block[P_P0] = self.p0
-        block[P_MEMO_THETA] = np.nan
         return block
 
 
@@ -204,22 +198,6 @@ def _angle(z, q):
     """(cos, sin) of theta_e in state z, from libm."""
     th = q[Q_PP] * z[3]
     return math.cos(th), math.sin(th)
-
-
-@kernel
-def _angle_at(theta, p):
-    """(cos, sin) of theta_e at theta_M = theta, from libm, memoised in p (P_MEMO_*): the
-    same values bit for bit as a fresh call, for the same theta (but not for 0: +0 and -0
-    compare equal, their sines differ in sign)."""
-    if theta == p[P_MEMO_THETA] and theta != 0.0:
-        return p[P_MEMO_COS], p[P_MEMO_SIN]
-    th = 0.5 * p[P_P0] * theta
-    c = math.cos(th)
-    s = math.sin(th)
-    p[P_MEMO_THETA] = theta
-    p[P_MEMO_COS] = c
-    p[P_MEMO_SIN] = s
-    return c, s
 
 
 @kernel
@@ -353,7 +331,7 @@ def _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y):
     mc = mechanics_constants(p)
     vdc = p[L.P_VDC]
     z = (x[0], x[1], x[2], x[3], 0.0, 0.0, 0.0, 0.0)
-    cs = _angle_at(x[3], p)   # the tick's only libm trig calls (outside diode conduction)
+    cs = angle_cs(x[3], 0.5 * p[P_P0], p)   # the previous tick's pair (plant.angle_memo)
     acc0 = 0.0
     acc1 = 0.0
     acc2 = 0.0
@@ -394,6 +372,7 @@ def _advance(x, p, a, b, v_in, v_out, diodes, t, ts, y):
     x[1] = z[1]
     x[2] = z[2]
     x[3] = z[3]
+    keep_angle(p, z[3], cs[0], cs[1])
     y[0] = acc0 / ts
     y[1] = acc1 / ts
     y[2] = acc2 / ts
@@ -431,7 +410,7 @@ def step_voltages(x, p, u, t, ts, y):
 @kernel
 def measure(x, p, m):
     """m = [i_a, i_b, i_c, v_dc, theta_M] at the sampling instant."""
-    c, s = _angle_at(x[3], p)   # 2 libm calls, not 6, and none again in this tick's step
+    c, s = angle_cs(x[3], 0.5 * p[P_P0], p)   # the memo: no libm call in a run's ticks
     ia, ib, ic = _phase_currents_cs(x[0], x[1], c, s)
     m[0] = ia
     m[1] = ib

@@ -158,32 +158,3 @@ def test_one_step_per_tick_is_accurate_at_top_speed():
     ref = reference([(k * TS, (k + 1) * TS, u[k]) for k in range(n)], res.x[0])
     _errors(res.x[1:], ref)
     assert np.max(abs(res.x[:, :2])) > 1.0     # currents flowed against the speed voltage
-
-
-def test_the_sampled_angle_memo_changes_no_result():
-    # measure() leaves the cosine and sine of theta_e in p for the step of the same tick;
-    # forgetting the memo before every step must give the same states bit for bit
-    from plant.synrm import P_MEMO_THETA
-
-    rng = np.random.default_rng(7)
-    gates = np.zeros((400, 4), np.int32)
-    gates[:, 0] = rng.integers(0, 8, 400)   # STATE kind: a random switching state per tick
-    gates[:, 3] = 0b011
-    gates[300:, 3] = 0                       # then all off: the diodes conduct
-    runs = []
-    for forget in (False, True):
-        plant = Plant({"kind": "synrm"}, converter={"v_dc": VDC, "model": "switching"},
-                      mechanics={"theta0": 0.3})
-        x, y = [], []
-        for g in gates:
-            plant.measure()
-            if forget:
-                plant.p[P_MEMO_THETA] = np.nan
-            plant.step(g)
-            x.append(plant.x.copy())
-            y.append(plant.y.copy())
-        runs.append((np.array(x), np.array(y)))
-    assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
-    x = runs[0][0]
-    assert np.max(np.abs(x[:300, 0])) > 0.5
-    assert np.hypot(*x[-1, :2]) < 0.6 * np.hypot(*x[299, :2])   # falling through the diodes
