@@ -38,6 +38,7 @@ from typing import Callable
 
 import numpy as np
 
+from hil import resident
 from hil.nodes import firmware_side, inprocess
 from hil.nodes.codegen import NotGeneratable, function_name, generated_module
 from hil.nodes.firmware_side import SLOW_DIVISOR
@@ -223,8 +224,9 @@ def run_batch(scenario, *, ticks: int | None = None, record_frames: bool = True,
     last_ms = (n - 1) // SLOW_DIVISOR
     log = FrameLog(n if record_frames else 0)
     n_rows = n if record_signals else 1
-    rows = np.zeros((n_rows, len(plant_side.signal_names)), dtype=np.float64)
-    probe_rows = np.zeros((n_rows, len(fw.firmware.probe_names)), dtype=np.float64)
+    # resident before the loop: a lazily mapped page faults inside it (hil.resident)
+    rows = resident.zeros((n_rows, len(plant_side.signal_names)), dtype=np.float64)
+    probe_rows = resident.zeros((n_rows, len(fw.firmware.probe_names)), dtype=np.float64)
     raw = np.ascontiguousarray(host.raw, dtype=np.int64)
     # status_alive, bad_gate_crc, stale_gates, last latched gate tick, duplicate_gates
     scalars = np.array([0, 0, 0, -1, 0], dtype=np.int64)

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hil import resident
 from hil.wire import frames
 
 MAX_FRAME = 16  # [bytes] longest frame of the wire format
@@ -26,10 +27,11 @@ class FrameLog:
 
     def __init__(self, ticks: int):
         capacity = max(16, int(ticks) * 2 + int(ticks) // 5 + 8)  # 2 per tick + 2 per 10 ticks
-        self.tick = np.zeros(capacity, dtype=np.int64)
-        self.can_id = np.zeros(capacity, dtype=np.int32)
-        self.length = np.zeros(capacity, dtype=np.int8)
-        self.data = np.zeros((capacity, MAX_FRAME), dtype=np.uint8)
+        # resident now: the compiled loops write them tick by tick (hil.resident)
+        self.tick = resident.zeros(capacity, dtype=np.int64)
+        self.can_id = resident.zeros(capacity, dtype=np.int32)
+        self.length = resident.zeros(capacity, dtype=np.int8)
+        self.data = resident.zeros((capacity, MAX_FRAME), dtype=np.uint8)
         self.n = 0
 
     def add(self, tick: int, can_id: int, payload) -> None:

@@ -1,0 +1,67 @@
+"""Zeroed numpy arrays whose pages are resident before a compiled loop writes them.
+
+numpy's zeros of more than a few hundred kilobytes are fresh anonymous mappings from the C
+allocator, and Linux maps their pages lazily: each 4 KiB page costs a page fault the first
+time it is written. A recording loop writing a few hundred bytes a tick then takes a
+fault every 10-20 ticks, inside its timed (or real-time) window: on this project's virtual
+machine about 0.9 us a fault, 15 % of the batch SRM loop (docs/performance.md). This is
+the real-time practice of faulting memory in before the loop starts: one
+`madvise(MADV_POPULATE_WRITE)` call (Linux 5.14 and later) maps every page of the array
+in the kernel, without a trap per page (0.4-0.7 us a page here, against 0.8-1.3 us for
+faulting them in by writes). An array the allocator made from memory it already had (its
+last page resident: `mincore`) is left alone: populating resident pages costs 0.17 us a
+page for nothing. Where the calls are not available (another kernel or OS) the pages stay
+lazy: the same results, the old cost.
+"""
+from __future__ import annotations
+
+import ctypes
+import mmap
+import sys
+
+import numpy as np
+
+MADV_POPULATE_WRITE = 23   # linux/mman.h (Linux 5.14)
+_MIN_BYTES = 1 << 16       # smaller arrays come from the allocator's resident heap
+
+_madvise = _mincore = None
+if sys.platform.startswith("linux"):
+    try:
+        _libc = ctypes.CDLL(None, use_errno=True)
+        _madvise = _libc.madvise
+        _madvise.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+        _madvise.restype = ctypes.c_int
+        _mincore = _libc.mincore
+        _mincore.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_char_p)
+        _mincore.restype = ctypes.c_int
+    except (OSError, AttributeError):
+        _madvise = _mincore = None
+
+
+def _page_resident(address: int) -> bool:
+    """True if the page holding `address` is mapped in memory now."""
+    page = mmap.PAGESIZE
+    vec = ctypes.create_string_buffer(1)
+    if _mincore(address // page * page, page, vec) != 0:
+        return False   # cannot tell: populate (harmless)
+    return bool(vec.raw[0] & 1)
+
+
+def populate(a: np.ndarray) -> bool:
+    """Make the pages under `a` resident now (its contents unchanged); False if the system
+    could not (they then fault in as they are written)."""
+    if _madvise is None or a.nbytes < _MIN_BYTES:
+        return False
+    if _page_resident(a.ctypes.data + a.nbytes - 1):
+        return True   # memory the allocator had: resident already (see the docstring)
+    page = mmap.PAGESIZE
+    start = a.ctypes.data // page * page   # whole pages: the array's first and last are shared
+    end = a.ctypes.data + a.nbytes
+    return _madvise(start, end - start, MADV_POPULATE_WRITE) == 0
+
+
+def zeros(shape, dtype=np.float64) -> np.ndarray:
+    """`np.zeros(shape, dtype)` with its pages resident (see `populate`)."""
+    a = np.zeros(shape, dtype=dtype)
+    populate(a)
+    return a
