@@ -111,8 +111,10 @@ def bench_targets_and_plant(repeats: int, duration: float, spacing: float = 0.0)
         profile = {}
         result = run_batch(scenario, profile=profile)
         per_tick = {stage: ns / result.ticks for stage, ns in profile.items()}
+        calls = sum(int(s["calls"]) for s in isr_statistics(result.timing, result.isr_specs))
         targets[f"{name}/{model}"] = {"realtime_factor": statistics.median(factors),
-                                      "runs": factors, "per_tick_ns": per_tick}
+                                      "runs": factors, "per_tick_ns": per_tick,
+                                      "isr_calls_per_tick": calls / result.ticks}
         motor = scenario.section("motor")["kind"]
         plant[f"{motor}/{model}"] = {"ns_per_tick": per_tick["plant"],
                                      "sample_ns_per_tick": per_tick["sample"],
@@ -514,11 +516,16 @@ def closing_note(res: dict) -> str:
             spread = ("; a spread this wide is the machine: a shared one has spells, seconds "
                       "to minutes long, in which the same loop runs up to 40 % slower"
                       if max(runs) > 1.2 * min(runs) else "")
+            reads = 2.0 * res["targets_batch"][key].get("isr_calls_per_tick", 0.0)
+            clock = res.get("clock") or {}
+            timing = (f" (the ISR timing alone {reads:.1f} clock reads a tick at "
+                      f"{clock['read_ns']:.0f} ns: {reads * clock['read_ns']:.0f} ns)"
+                      if reads and clock.get("read_ns") else "")
             notes.append(f"{t}: {c['value']:.0f}x (median; runs {min(runs):.0f}-{max(runs):.0f}x"
                          f"{spread}); a tick costs {total:.0f} ns against the "
                          f"{need:.0f} ns the target allows: {shares}. 'firmware' is the ISRs (the "
                          "drive's own maths, most of it) plus the frame decode/encode and the "
-                         "ISR timing record (two clock reads and a histogram update per call); "
+                         f"ISR timing record (two clock reads and a histogram update per call{timing}); "
                          "'plant' the integration (one exponential RK4 step a tick for the SRM "
                          "average model, 50 us RK4 sub-steps between PWM edges for the "
                          "switching one, root finds at diode events). Closing it needs the "

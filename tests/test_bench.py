@@ -70,8 +70,9 @@ def test_checks_and_table_cover_every_target(monkeypatch):
         "isr": {"fw": {"a": {"mean_ns": 100.0, "p99_9_ns": 200.0, "max_ns": 300.0, "calls": 5}}},
         "plant": {"srm/average": {"ns_per_tick": 400.0, "sample_ns_per_tick": 100.0, "scenario": "s"}},
         "targets_batch": {f"{n}/{m}": {"realtime_factor": 350.0 if m == "average" else 90.0,
-                                       "per_tick_ns": per_tick}
+                                       "per_tick_ns": per_tick, "isr_calls_per_tick": 1.1}
                           for n in bench.TARGET_SCENARIOS for m in bench.MODELS},
+        "clock": {"source": "tsc", "read_ns": 12.5, "read_min_ns": 8.0},
         "batch": {"s": {"realtime_factor": 100.0, "engine": "compiled"}},
         "recording": {"s": {"recorded": 90.0, "bare": 100.0, "cost": 0.1, "write_outputs_s": 0.1,
                             "simulated_s": 1.0}},
@@ -100,6 +101,7 @@ def test_checks_and_table_cover_every_target(monkeypatch):
     assert "MISSED" in table and "not measured (no AF_CAN)" in table
     note = bench.closing_note(res)
     assert "switching" in note and "missed" in note  # the missed ones, with where time goes
+    assert "2.2 clock reads a tick at 12 ns: 28 ns" in note   # the ISR timing's own share
     assert "hil run to first tick" not in note          # a met target gets no note
 
 

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hil import resident
+
 
 class Streamed:
     """A buffer of records a node appends to and a file it streams them to: `filled`
@@ -46,7 +48,8 @@ class RowSink(Streamed):
         self.columns = tuple(columns)
         (Path(directory) / f"{name}.json").write_text(json.dumps({"columns": list(self.columns)}))
         self._file = open(self.path, "wb")
-        self.buffer = np.zeros((flush_rows, max(len(self.columns), 1)), dtype=np.float64)
+        # resident now: a compiled (real-time) loop writes it tick by tick (hil.resident)
+        self.buffer = resident.zeros((flush_rows, max(len(self.columns), 1)), dtype=np.float64)
         self.filled = 0  # rows of `buffer` not written to the file yet
         self.rows = 0    # rows written to the file
 
