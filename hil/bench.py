@@ -147,6 +147,7 @@ def bench_recording(repeats: int, duration: float) -> dict:
     """Batch real-time factor with every frame and signal recorded, and with none."""
     from hil.nodes.batch import run_batch
     from hil.scenario import load_scenario
+    from hil.wire.trace import warm_up
 
     out = {}
     for name in TARGET_SCENARIOS:
@@ -157,6 +158,7 @@ def bench_recording(repeats: int, duration: float) -> dict:
             bare.append(run_batch(scenario, record_frames=False, record_signals=False).realtime_factor)
         f, b = statistics.median(full), statistics.median(bare)
         result = run_batch(scenario)
+        warm_up()   # the formatters' compile (on a cold cache) is not the writing
         with tempfile.TemporaryDirectory() as tmp:  # writing them out, for the record
             t0 = time.perf_counter()
             result.frames.write_trace(tmp, scenario.tick)
@@ -518,8 +520,8 @@ def closing_note(res: dict) -> str:
                       if max(runs) > 1.2 * min(runs) else "")
             reads = 2.0 * res["targets_batch"][key].get("isr_calls_per_tick", 0.0)
             clock = res.get("clock") or {}
-            timing = (f" (the ISR timing alone {reads:.1f} clock reads a tick at "
-                      f"{clock['read_ns']:.0f} ns: {reads * clock['read_ns']:.0f} ns)"
+            timing = (f"; here {reads:.1f} clock reads a tick at {clock['read_ns']:.0f} ns: "
+                      f"{reads * clock['read_ns']:.0f} ns"
                       if reads and clock.get("read_ns") else "")
             notes.append(f"{t}: {c['value']:.0f}x (median; runs {min(runs):.0f}-{max(runs):.0f}x"
                          f"{spread}); a tick costs {total:.0f} ns against the "

@@ -101,7 +101,7 @@ def test_checks_and_table_cover_every_target(monkeypatch):
     assert "MISSED" in table and "not measured (no AF_CAN)" in table
     note = bench.closing_note(res)
     assert "switching" in note and "missed" in note  # the missed ones, with where time goes
-    assert "2.2 clock reads a tick at 12 ns: 28 ns" in note   # the ISR timing's own share
+    assert "per call; here 2.2 clock reads a tick at 12 ns: 28 ns)" in note   # the ISR timing's own share
     assert "hil run to first tick" not in note          # a met target gets no note
 
 
