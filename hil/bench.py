@@ -568,7 +568,10 @@ def closing_note(res: dict) -> str:
             if j:
                 why += (f"; a bare compiled loop on one core loses the CPU {j['over_50us_per_s']:.0f} "
                         f"times a second for more than 50 us ({j['over_100us_per_s']:.0f} for more "
-                        f"than 100 us), and each node stalled that long at the wrong moment is a miss")
+                        f"than 100 us), {100 * j['stolen_fraction']:.1f} % of its time, and each "
+                        "node stalled that long at the wrong moment is a miss: a run misses about "
+                        "as many deadlines as its nodes lose time (the stalls stay at SCHED_FIFO "
+                        "without the kernel's RT throttling: they are the hypervisor's)")
             notes.append(f"{t}: {100 * c['value']:.3f} % missed: {why}.")
         elif t.startswith("hil run"):
             notes.append(f"{t}: {c['value']:.2f} s: interpreter start, imports and numba cache "

@@ -84,6 +84,8 @@ def test_checks_and_table_cover_every_target(monkeypatch):
         "realtime": {"simulated_s": 10.0, "ticks": 100000, "missed_deadlines": 200,
                      "missed_fraction": 0.002},
         "first_tick": {"warm_s": 2.0, "cold_s": 30.0},
+        "jitter": {"seconds": 2.0, "gap_us": 20.0, "stalls_per_s": 400.0, "stolen_fraction": 0.025,
+                   "over_50us_per_s": 150.0, "over_100us_per_s": 90.0, "p50_us": 30.0, "max_us": 500.0},
         "memory": {"short_s": 1, "long_s": 4, "node_mb": [100, 100], "host_mb": [200, 210],
                    "node_growth_mb": 0.0, "signals_mb_long": 9.0},
     }
@@ -101,7 +103,8 @@ def test_checks_and_table_cover_every_target(monkeypatch):
     assert "MISSED" in table and "not measured (no AF_CAN)" in table
     note = bench.closing_note(res)
     assert "switching" in note and "missed" in note  # the missed ones, with where time goes
-    assert "per call; here 2.2 clock reads a tick at 12 ns: 28 ns)" in note   # the ISR timing's own share
+    assert "per call; here 2.2 clock reads a tick at 12 ns: 28 ns)" in note
+    assert "150 times a second for more than 50 us (90 for more than 100 us), 2.5 % of its time" in note   # the ISR timing's own share
     assert "hil run to first tick" not in note          # a met target gets no note
 
 
