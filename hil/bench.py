@@ -11,7 +11,8 @@ local bus, over SocketCAN where the kernel has it; warm and cold numba caches), 
     plant          plant cost per tick [ns] per motor and converter model (closed loop)
     batch          in-process real-time factor of each shipped scenario (median of repeats)
     targets_batch  srm-loria and synrm-speed-step, average and switching converter
-    recording      batch real-time factor with and without frame/signal recording
+    recording      batch real-time factor with and without frame/signal recording (the
+                   cost: the median of adjacent pairs' costs)
     bus            lock-step real-time factor over the local bus (plant node loop time)
     socketcan      the same over SocketCAN, or why not
     realtime       missed-deadline rate of a --realtime run
@@ -52,6 +53,7 @@ TARGET_SCENARIOS = ("srm-loria", "synrm-speed-step")
 TARGET_ROUNDS = 15       # batch target runs per case (medians), ...
 TARGET_SPACING_S = 2.0   # [s] ... this far apart: spread over half a minute
 MODELS = ("average", "switching")
+RECORDING_PAIRS = 11     # recorded / bare run pairs per scenario (the cost: their median)
 
 
 def _model_override(model: str) -> list[str]:
@@ -153,10 +155,13 @@ def bench_recording(repeats: int, duration: float) -> dict:
     for name in TARGET_SCENARIOS:
         scenario = load_scenario(name, [f"scenario.duration={duration}"])
         full, bare = [], []
-        for _ in range(repeats):  # interleaved, so machine load hits both alike
+        for _ in range(repeats):  # in pairs a few ms apart, so machine load hits both alike
             full.append(run_batch(scenario).realtime_factor)
             bare.append(run_batch(scenario, record_frames=False, record_signals=False).realtime_factor)
         f, b = statistics.median(full), statistics.median(bare)
+        # the cost from each pair, then their median: a slow spell (seconds long) that takes
+        # one run of a pair takes the other too, where medians taken apart mix spells
+        pair_cost = statistics.median(1.0 - fi / bi for fi, bi in zip(full, bare))
         result = run_batch(scenario)
         warm_up()   # the formatters' compile (on a cold cache) is not the writing
         with tempfile.TemporaryDirectory() as tmp:  # writing them out, for the record
@@ -164,7 +169,7 @@ def bench_recording(repeats: int, duration: float) -> dict:
             result.frames.write_trace(tmp, scenario.tick)
             np.savez(Path(tmp) / "signals.npz", **result.signals)
             write_s = time.perf_counter() - t0
-        out[name] = {"recorded": f, "bare": b, "cost": max(0.0, 1.0 - f / b),
+        out[name] = {"recorded": f, "bare": b, "cost": max(0.0, pair_cost),
                      "write_outputs_s": write_s, "simulated_s": scenario.duration}
     return out
 
@@ -378,7 +383,6 @@ def run_bench(*, quick: bool = False, cold: bool = True, say=lambda line: None) 
     """Every figure of the benchmark. quick: short runs, one repeat (for tests), no cold start."""
     from hil.scenario import list_scenarios
 
-    repeats = 1 if quick else 5
     dur = 0.05 if quick else 1.0
     t_start = time.perf_counter()
     res: dict = {"quick": quick, "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]}}
@@ -390,7 +394,7 @@ def run_bench(*, quick: bool = False, cold: bool = True, say=lambda line: None) 
     res["batch"] = bench_batch([n for n, _ in list_scenarios()], 1 if quick else 3,
                                0.05 if quick else None)
     say("batch: recording cost")
-    res["recording"] = bench_recording(repeats, dur)
+    res["recording"] = bench_recording(1 if quick else RECORDING_PAIRS, dur)
     say("bus: lock-step over the local bus")
     res["bus"] = bench_bus(TARGET_SCENARIOS, 1 if quick else 3, 0.05 if quick else 1.0)
     res["socketcan"] = bench_socketcan(0.05 if quick else 1.0)

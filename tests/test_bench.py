@@ -40,6 +40,35 @@ def test_recording_cost_is_a_fraction():
         assert r["recorded"] > 0 and r["bare"] > 0 and r["write_outputs_s"] > 0
 
 
+def test_recording_cost_is_the_median_of_adjacent_pairs(monkeypatch):
+    # a slow spell that takes the second pair must not show as recording cost: each pair's
+    # own cost, then the median (the ratio of the two medians would say 4.8 % here)
+    import hil.nodes.batch as batch
+
+    recorded, bare = [100.0, 50.0, 100.0], [110.0, 100.0, 105.0]
+    calls = {}
+
+    class Frames:
+        def write_trace(self, directory, tick):
+            pass
+
+    class Result:
+        frames, signals = Frames(), {"t": [0.0]}
+
+    def fake_run_batch(scenario, record_frames=True, record_signals=True):
+        kind = "recorded" if record_frames else "bare"
+        i = calls[scenario.name, kind] = calls.get((scenario.name, kind), -1) + 1
+        r = Result()
+        r.realtime_factor = (recorded if record_frames else bare)[min(i, 2)]
+        return r
+
+    monkeypatch.setattr(batch, "run_batch", fake_run_batch)
+    rec = bench.bench_recording(repeats=3, duration=0.03)
+    for r in rec.values():
+        assert r["cost"] == pytest.approx(1.0 - 100.0 / 110.0)
+        assert r["recorded"] == 100.0 and r["bare"] == 105.0
+
+
 def test_hil_run_wrapper_reports_first_tick_memory_and_realtime():
     r = bench.hil_run("srm-loria", ["scenario.duration=0.01"], realtime=True)
     assert r["ticks"] == 100
