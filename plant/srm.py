@@ -313,20 +313,37 @@ def _with_zero(z, j):
 
 @kernel
 def _crossing_time(z, cs, h, j, q, mc, u0, u1, u2, c0, c1, c2, steps_part, g_hi):
-    """[s] the time in (0, h) where phase j's RK4 current reaches zero (Illinois method)."""
+    """The time in (0, h) where phase j's RK4 current reaches zero (Illinois method), as
+    (time [s], state there, its (cos, sin), True) when the last step the search took
+    landed on the zero, which the caller then need not take again, else (time, z, cs,
+    False).
+
+    The first point tried is where the frozen equation psi' = -a psi + b (a, b at z, as
+    `_exp_rk4` freezes them) reaches zero, psi(t) = 0 at t = log1p(a psi_0 / -b) / a:
+    within a few percent of the RK4 zero, where the bracket's secant point is tens of
+    percent off; the Illinois steps then need two or three evaluations instead of five."""
     h_lo = 0.0
     g_lo = z[j]
     h_hi = h
     side = 0
+    k, a = _rates(z, cs[0], cs[1], q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+    rate = a[j]
+    drive = k[j] + rate * z[j]   # b: the phase voltage less the frozen decay's part
+    h_new = -1.0
+    if drive < 0.0:
+        h_new = math.log1p(rate * z[j] / -drive) / rate if rate > 0.0 else z[j] / -drive
+    if not (h_lo < h_new < h_hi):
+        h_new = secant_point(h_lo, g_lo, h_hi, g_hi)
     for _ in range(ROOT_MAX_ITER):
         if h_hi - h_lo <= ROOT_TOL * h:
             break
-        h_new = secant_point(h_lo, g_lo, h_hi, g_hi)
-        g_new = _step(z, cs, h_new, q, mc, u0, u1, u2, c0, c1, c2, steps_part)[0][j]
+        z_new, cs_new = _step(z, cs, h_new, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+        g_new = z_new[j]
         if abs(g_new) <= _EVENT_ZERO:
-            return h_new
+            return h_new, z_new, cs_new, True
         h_lo, g_lo, h_hi, g_hi, side = illinois_update(h_lo, g_lo, h_hi, g_hi, h_new, g_new, side)
-    return secant_point(h_lo, g_lo, h_hi, g_hi)
+        h_new = secant_point(h_lo, g_lo, h_hi, g_hi)
+    return h_new, z, cs, False
 
 
 @kernel(inline="always")   # one call site, some 30 scalars a call
@@ -348,14 +365,20 @@ def _segment(z, cs, q, mc, u, length, steps_part, acc0, acc1, acc2):
             # the first phase to cross zero within this (rest of a) sub-step, if any
             h_event = remaining
             j_event = -1
+            z_event = z1    # the state at the event, when the root find's last step has it
+            cs_event = cs1
+            stepped = False
             for j in range(3):
                 conducting = c0 if j == 0 else (c1 if j == 1 else c2)
                 if conducting == 1.0 and z1[j] < 0.0:
-                    hj = _crossing_time(z, cs, remaining, j, q, mc, u0, u1, u2, c0, c1, c2,
-                                        steps_part, z1[j])
+                    hj, zj, csj, landed = _crossing_time(z, cs, remaining, j, q, mc, u0, u1,
+                                                         u2, c0, c1, c2, steps_part, z1[j])
                     if hj < h_event or j_event < 0:
                         h_event = hj
                         j_event = j
+                        z_event = zj
+                        cs_event = csj
+                        stepped = landed
             if j_event < 0:
                 acc0 += c0 * u0 * remaining
                 acc1 += c1 * u1 * remaining
@@ -363,7 +386,10 @@ def _segment(z, cs, q, mc, u, length, steps_part, acc0, acc1, acc2):
                 z = z1
                 cs = cs1
                 break
-            z, cs = _step(z, cs, h_event, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
+            if stepped:   # the very step `_step(z, cs, h_event, ...)` would take again
+                z, cs = z_event, cs_event
+            else:
+                z, cs = _step(z, cs, h_event, q, mc, u0, u1, u2, c0, c1, c2, steps_part)
             z = _with_zero(z, j_event)
             acc0 += c0 * u0 * h_event
             acc1 += c1 * u1 * h_event

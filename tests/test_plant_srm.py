@@ -206,3 +206,42 @@ def test_saturating_torque_is_the_co_energy_derivative():
     plant.kernel_step_voltages(x, plant.p, np.array([r_i, 0.0, 0.0]), 0.0, 1e-9, y)
     assert y[3] == pytest.approx(torque, rel=1e-5)
     assert i > 5.0   # deep in saturation (x = i L/psi_s > 1)
+
+
+@pytest.mark.parametrize("model", ["average", "switching"])
+@pytest.mark.parametrize("flux_model", ["linear", "saturating"])
+def test_the_zero_crossing_search_lands_on_the_zero_and_hands_its_step_over(model, flux_model):
+    # plant.srm._crossing_time: a conducting phase driven to zero by -Vdc within a step.
+    # Its first point is the frozen equation's zero; the result must be the RK4 step's own
+    # zero (|psi| <= 1e-11 Wb there), and the state it hands over must be the one the
+    # caller's `_step` to that time would compute, bit for bit (the caller reuses it)
+    from plant import srm
+    from plant.mechanics import constants as mechanics_constants
+
+    plant = Plant({"kind": "srm", "flux_model": flux_model},
+                  converter={"model": model, "v_dc": 600.0},
+                  mechanics={"rotor": "driven", "driven_speed": 100.0, "theta0": 0.3})
+    p = plant.p
+    q, mc = srm._constants(p), mechanics_constants(p)
+    h = 100e-6 if model == "average" else 50e-6
+    cs = (math.cos(NR * 0.3), math.sin(NR * 0.3))
+    u = (-600.0, 0.0, 0.0)
+    searched = 0
+    for psi0 in (0.004, 0.01, 0.02):   # crossings early, mid and late in the step
+        z = (psi0, 0.0, 0.0, 100.0, 0.3, 0.0, 0.0, 0.0)
+        args = (q, mc, *u, 1.0, 0.0, 0.0, 0.0)
+        z1, _ = srm._step(z, cs, h, *args)
+        if z1[0] >= 0.0:
+            continue
+        t, z_at, cs_at, landed = srm._crossing_time(z, cs, h, 0, *args, z1[0])
+        searched += 1
+        assert 0.0 < t < h
+        assert landed and abs(z_at[0]) <= 1e-11
+        z_again, cs_again = srm._step(z, cs, t, *args)
+        assert z_again == z_at and cs_again == cs_at
+        # and the frozen estimate it started from was close: the RK4 zero is within 5 %
+        ind, _ = srm._inductances_cs(q, *cs)
+        a = R / ind[0] if flux_model == "linear" else None
+        if a is not None:
+            assert abs(math.log1p(a * psi0 / 600.0) / a - t) < 0.05 * t
+    assert searched == 3
