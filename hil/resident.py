@@ -1,4 +1,5 @@
-"""Zeroed numpy arrays whose pages are resident before a compiled loop writes them.
+"""Zeroed numpy arrays whose pages are resident, on huge pages where large, before a
+compiled loop writes them.
 
 numpy's zeros of more than a few hundred kilobytes are fresh anonymous mappings from the C
 allocator, and Linux maps their pages lazily: each 4 KiB page costs a page fault the first
@@ -10,7 +11,17 @@ the real-time practice of faulting memory in before the loop starts: one
 in the kernel, without a trap per page (0.4-0.7 us a page here, against 0.8-1.3 us for
 faulting them in by writes). An array the allocator made from memory it already had (its
 last page resident: `mincore`) is left alone: populating resident pages costs 0.17 us a
-page for nothing. Where the calls are not available (another kernel or OS) the pages stay
+page for nothing.
+
+Even mapped, a 4 KiB page is a TLB entry, and a loop streaming through fresh pages misses
+the TLB every 10-20 ticks; in a virtual machine each miss walks two levels of page tables.
+That was most of what recording the signals cost here (15-24 % of the batch loop, 2 % on
+huge pages). So an array of HUGE_MIN_BYTES or more gets its own 2 MiB-aligned region,
+rounded up to whole 2 MiB pages, advised MADV_HUGEPAGE (transparent huge pages, where the
+kernel has them for `madvise`) before it is populated: one TLB entry per 2 MiB. The
+rounding costs up to 2 MiB of resident memory per array (a 1 MiB array takes 2 MiB).
+
+Where the calls are not available (another kernel or OS, THP off) the pages stay small or
 lazy: the same results, the old cost.
 """
 from __future__ import annotations
@@ -21,7 +32,10 @@ import sys
 
 import numpy as np
 
+MADV_HUGEPAGE = 14         # linux/mman.h
 MADV_POPULATE_WRITE = 23   # linux/mman.h (Linux 5.14)
+HUGE_PAGE = 2 << 20        # [bytes] x86-64's PMD page
+HUGE_MIN_BYTES = 1 << 20   # arrays this large or larger go on huge pages
 _MIN_BYTES = 1 << 16       # smaller arrays come from the allocator's resident heap
 
 _madvise = _mincore = None
@@ -60,8 +74,25 @@ def populate(a: np.ndarray) -> bool:
     return _madvise(start, end - start, MADV_POPULATE_WRITE) == 0
 
 
+def _on_huge_pages(nbytes: int) -> np.ndarray:
+    """`nbytes` zeroed bytes starting a 2 MiB-aligned region of whole huge pages (advised
+    MADV_HUGEPAGE, then populated), in a buffer the returned view keeps alive."""
+    size = -(-nbytes // HUGE_PAGE) * HUGE_PAGE
+    raw = np.zeros(size + HUGE_PAGE, dtype=np.uint8)   # room to align: lazily mapped
+    region = raw[(-raw.ctypes.data) % HUGE_PAGE:][:size]
+    if not _page_resident(region.ctypes.data + size - 1):   # fresh, not the allocator's own
+        _madvise(region.ctypes.data, size, MADV_HUGEPAGE)   # refused: small pages, same data
+        _madvise(region.ctypes.data, size, MADV_POPULATE_WRITE)
+    return region[:nbytes]
+
+
 def zeros(shape, dtype=np.float64) -> np.ndarray:
-    """`np.zeros(shape, dtype)` with its pages resident (see `populate`)."""
-    a = np.zeros(shape, dtype=dtype)
-    populate(a)
-    return a
+    """`np.zeros(shape, dtype)` (C order) with its pages resident, on huge pages from
+    HUGE_MIN_BYTES on (see the module docstring)."""
+    dtype = np.dtype(dtype)
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if _madvise is None or nbytes < HUGE_MIN_BYTES:
+        a = np.zeros(shape, dtype=dtype)
+        populate(a)
+        return a
+    return _on_huge_pages(nbytes).view(dtype).reshape(shape)

@@ -27,6 +27,39 @@ def test_a_fresh_large_array_is_made_resident_and_stays_zero():
     assert a.dtype == np.float64 and a.shape == (8 << 20,) and not a.any()
 
 
+def _huge_kb_of_mapping(address):
+    """AnonHugePages [kB] of the mapping of this process that holds `address`."""
+    inside = False
+    for line in open("/proc/self/smaps"):
+        head = line.split()[0]
+        if "-" in head and not head.endswith(":"):
+            lo, hi = (int(x, 16) for x in head.split("-"))
+            inside = lo <= address < hi
+        elif inside and line.startswith("AnonHugePages:"):
+            return int(line.split()[1])
+    return 0
+
+
+def _thp_for_madvise():
+    try:
+        mode = open("/sys/kernel/mm/transparent_hugepage/enabled").read()
+    except OSError:
+        return False
+    return "[never]" not in mode
+
+
+@linux
+def test_a_large_array_lies_on_huge_pages_aligned_and_zero():
+    a = resident.zeros((5000, 60), dtype=np.float64)     # 2.4 MB: two 2 MiB pages
+    assert a.shape == (5000, 60) and a.dtype == np.float64 and a.flags.c_contiguous
+    assert a.ctypes.data % resident.HUGE_PAGE == 0 and not a.any()
+    assert _last_page_resident(a)
+    if _thp_for_madvise():
+        assert _huge_kb_of_mapping(a.ctypes.data) >= 2048
+    a[:] = 3.0                                          # an ordinary writeable array
+    assert a.sum() == 3.0 * a.size
+
+
 @linux
 def test_small_and_already_resident_arrays_are_left_alone():
     small = np.zeros(100)
