@@ -30,6 +30,7 @@ import warnings
 
 from llvmlite import binding as llvm
 from llvmlite import ir
+from numba import config as numba_config
 from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
@@ -170,8 +171,8 @@ def _calibrate() -> None:
     if error:
         warnings.warn(error, RuntimeWarning, stacklevel=2)
     wanted = "" if error else os.environ.get("HIL_CLOCK", "")
-    if wanted == "clock_gettime" or not _invariant_tsc():
-        return
+    if wanted == "clock_gettime" or not _invariant_tsc() or numba_config.DISABLE_JIT:
+        return   # (without numba's JIT the intrinsics cannot run: the `hil` command refuses it)
     tsc0, ns0 = _bracketed_pair(50)   # CALIBRATION[0] = 0 here: monotonic_ns is libc's
     time.sleep(CALIBRATION_S)
     tsc1, ns1 = _bracketed_pair(50)

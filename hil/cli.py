@@ -42,11 +42,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def environment_error() -> str | None:
     """One line naming a bad HIL_* environment value (HIL_CLOCK, read by the firmware
-    runtime at import; HIL_RT_PRIORITY, by a real-time node), or None."""
+    runtime at import; HIL_RT_PRIORITY, by a real-time node) or a NUMBA_DISABLE_JIT that
+    turns the compiler off, or None."""
+    from hil.environment import jit_setting_error, rt_priority_setting
+
+    error = jit_setting_error()
+    if error:
+        return error
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # reported here, on one line
         from firmware import clock
-    from hil.environment import rt_priority_setting
 
     return clock.setting_error() or rt_priority_setting()[1]
 

@@ -1,6 +1,7 @@
 """The HIL_* environment settings the harness reads (besides HIL_CLOCK, which the firmware
-runtime reads: `firmware.clock.setting_error`), parsed in one place with their one-line
-errors. Light on purpose: the `hil` command checks them before every subcommand.
+runtime reads: `firmware.clock.setting_error`), and numba's NUMBA_DISABLE_JIT, which hil
+cannot run under, parsed in one place with their one-line errors. Light on purpose: the
+`hil` command checks them before every subcommand.
 """
 from __future__ import annotations
 
@@ -23,3 +24,19 @@ def rt_priority_setting() -> tuple[int, str | None]:
     if not 0 <= priority <= 99:
         return 0, f"HIL_RT_PRIORITY: must be an integer from 0 (do not ask) to 99, got {raw!r}"
     return priority, None
+
+
+def jit_setting_error() -> str | None:
+    """One line if NUMBA_DISABLE_JIT turns numba's compiler off (as numba reads it: an
+    integer, non-zero to disable), else None. hil's firmware clock and ISR timing are
+    compiled intrinsics, and its loops are compiled code: without the JIT there is
+    nothing to run."""
+    raw = os.environ.get("NUMBA_DISABLE_JIT", "").strip()
+    try:
+        disabled = int(raw) != 0 if raw else False
+    except ValueError:
+        disabled = False   # numba ignores a value it cannot read (with a warning)
+    if disabled:
+        return (f"NUMBA_DISABLE_JIT={raw}: hil needs numba's compiler (its firmware clock, "
+                "ISR timing and loops are compiled code); unset it or set it to 0")
+    return None

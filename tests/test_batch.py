@@ -205,3 +205,21 @@ def test_clock_source_can_be_forced_and_is_checked():
                          capture_output=True, text=True)
     assert cli.returncode == 2
     assert cli.stderr == f"hil: {message}\n" and cli.stdout == ""
+
+
+def test_numba_disable_jit_is_refused_on_one_line_and_does_not_break_the_import():
+    # hil's clock, ISR timing and loops are compiled: without numba's JIT the command
+    # refuses to start (exit 2, one line); importing the firmware runtime still works
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
+    cli = subprocess.run([sys.executable, "-m", "hil", "run", "--no-plot"], env=env,
+                         capture_output=True, text=True)
+    assert cli.returncode == 2 and cli.stdout == ""
+    assert cli.stderr == ("hil: NUMBA_DISABLE_JIT=1: hil needs numba's compiler (its firmware "
+                          "clock, ISR timing and loops are compiled code); unset it or set it "
+                          "to 0\n")
+    lib = subprocess.run([sys.executable, "-c", "from firmware import clock; print(clock.clock_source())"],
+                         env=env, capture_output=True, text=True)
+    assert lib.returncode == 0 and lib.stdout.strip() == "clock_gettime"
+    ok = subprocess.run([sys.executable, "-m", "hil", "scenarios"],
+                        env={**os.environ, "NUMBA_DISABLE_JIT": "0"}, capture_output=True, text=True)
+    assert ok.returncode == 0 and "srm-loria" in ok.stdout
