@@ -328,7 +328,7 @@ def _crossing_time(z, cs, h, j, q, mc, u0, u1, u2, c0, c1, c2, steps_part, g_hi)
     side = 0
     k, a = _rates(z, cs[0], cs[1], q, mc, u0, u1, u2, c0, c1, c2, steps_part)
     rate = a[j]
-    drive = k[j] + rate * z[j]   # b: the phase voltage less the frozen decay's part
+    drive = k[j] + rate * z[j]   # b of psi' = -a psi + b (the phase voltage, linear model)
     h_new = -1.0
     if drive < 0.0:
         h_new = math.log1p(rate * z[j] / -drive) / rate if rate > 0.0 else z[j] / -drive
