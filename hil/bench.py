@@ -113,7 +113,8 @@ def bench_targets_and_plant(repeats: int, duration: float, spacing: float = 0.0)
         profile = {}
         result = run_batch(scenario, profile=profile)
         per_tick = {stage: ns / result.ticks for stage, ns in profile.items()}
-        calls = sum(int(s["calls"]) for s in isr_statistics(result.timing, result.isr_specs))
+        stats = isr_statistics(result.timing, result.isr_specs)
+        calls = sum(int(s["calls"]) for s in stats)
         targets[f"{name}/{model}"] = {"realtime_factor": statistics.median(factors),
                                       "runs": factors, "per_tick_ns": per_tick,
                                       "isr_calls_per_tick": calls / result.ticks}
@@ -123,17 +124,19 @@ def bench_targets_and_plant(repeats: int, duration: float, spacing: float = 0.0)
                                      "scenario": name}
         if model == "average":
             fw = scenario.section("firmware")["name"]
-            isr[fw] = {s["name"]: {"mean_ns": s["mean_ns"], "p99_9_ns": s["p99_9_ns"],
-                                   "max_ns": s["max_ns"], "calls": s["calls"]}
-                       for s in isr_statistics(result.timing, result.isr_specs)}
+            isr[fw] = _isr_figures(stats)
     # the fixed-point SynRM firmware's ISRs
     scenario = load_scenario("synrm-speed-step", ['firmware.name="synrm-liu-fixed"',
                                                   f"scenario.duration={duration}"])
     result = run_batch(scenario)
-    isr["synrm-liu-fixed"] = {s["name"]: {"mean_ns": s["mean_ns"], "p99_9_ns": s["p99_9_ns"],
-                                          "max_ns": s["max_ns"], "calls": s["calls"]}
-                              for s in isr_statistics(result.timing, result.isr_specs)}
+    isr["synrm-liu-fixed"] = _isr_figures(isr_statistics(result.timing, result.isr_specs))
     return targets, plant, isr
+
+
+def _isr_figures(stats) -> dict:
+    """hil bench's figures of each ISR, from hil.timing.isr_statistics."""
+    return {s["name"]: {"mean_ns": s["mean_ns"], "p99_9_ns": s["p99_9_ns"],
+                        "max_ns": s["max_ns"], "calls": s["calls"]} for s in stats}
 
 
 def bench_clock() -> dict:
