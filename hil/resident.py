@@ -61,13 +61,16 @@ def _page_resident(address: int) -> bool:
     return bool(vec.raw[0] & 1)
 
 
-def populate(a: np.ndarray) -> bool:
-    """Make the pages under `a` resident now (its contents unchanged); False if the system
+def populate(a: np.ndarray, huge: bool = False) -> bool:
+    """Make the pages under `a` resident now (its contents unchanged), advised onto huge
+    pages first if `huge` (`a` then spans whole aligned huge pages); False if the system
     could not (they then fault in as they are written)."""
     if _madvise is None or a.nbytes < _MIN_BYTES:
         return False
     if _page_resident(a.ctypes.data + a.nbytes - 1):
         return True   # memory the allocator had: resident already (see the docstring)
+    if huge:
+        _madvise(a.ctypes.data, a.nbytes, MADV_HUGEPAGE)   # refused: small pages, same data
     page = mmap.PAGESIZE
     start = a.ctypes.data // page * page   # whole pages: the array's first and last are shared
     end = a.ctypes.data + a.nbytes
@@ -80,9 +83,7 @@ def _on_huge_pages(nbytes: int) -> np.ndarray:
     size = -(-nbytes // HUGE_PAGE) * HUGE_PAGE
     raw = np.zeros(size + HUGE_PAGE, dtype=np.uint8)   # room to align: lazily mapped
     region = raw[(-raw.ctypes.data) % HUGE_PAGE:][:size]
-    if not _page_resident(region.ctypes.data + size - 1):   # fresh, not the allocator's own
-        _madvise(region.ctypes.data, size, MADV_HUGEPAGE)   # refused: small pages, same data
-        _madvise(region.ctypes.data, size, MADV_POPULATE_WRITE)
+    populate(region, huge=True)
     return region[:nbytes]
 
 
