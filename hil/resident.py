@@ -16,10 +16,11 @@ page for nothing.
 Even mapped, a 4 KiB page is a TLB entry, and a loop streaming through fresh pages misses
 the TLB every 10-20 ticks; in a virtual machine each miss walks two levels of page tables.
 That was most of what recording the signals cost here (15-24 % of the batch loop, 2 % on
-huge pages). So an array of HUGE_MIN_BYTES or more gets its own 2 MiB-aligned region,
-rounded up to whole 2 MiB pages, advised MADV_HUGEPAGE (transparent huge pages, where the
-kernel has them for `madvise`) before it is populated: one TLB entry per 2 MiB. The
-rounding costs up to 2 MiB of resident memory per array (a 1 MiB array takes 2 MiB).
+huge pages). So an array of HUGE_MIN_BYTES or more gets an anonymous mapping of its own
+and in it a 2 MiB-aligned region, rounded up to whole 2 MiB pages, advised MADV_HUGEPAGE
+(transparent huge pages, where the kernel has them for `madvise`) before it is
+populated: one TLB entry per 2 MiB. The rounding costs up to 2 MiB of resident memory per
+array (a 1 MiB array takes 2 MiB).
 
 Where the calls are not available (another kernel or OS, THP off) the pages stay small or
 lazy: the same results, the old cost.
@@ -79,9 +80,13 @@ def populate(a: np.ndarray, huge: bool = False) -> bool:
 
 def _on_huge_pages(nbytes: int) -> np.ndarray:
     """`nbytes` zeroed bytes starting a 2 MiB-aligned region of whole huge pages (advised
-    MADV_HUGEPAGE, then populated), in a buffer the returned view keeps alive."""
+    MADV_HUGEPAGE, then populated), in an anonymous mapping of their own, unmapped when
+    the returned view and its bases are gone. Not the C allocator's: in a process that has
+    run before, it serves large arrays from heap memory whose small pages are already
+    there, and a huge page cannot take the place of small ones already mapped."""
     size = -(-nbytes // HUGE_PAGE) * HUGE_PAGE
-    raw = np.zeros(size + HUGE_PAGE, dtype=np.uint8)   # room to align: lazily mapped
+    mapping = mmap.mmap(-1, size + HUGE_PAGE, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    raw = np.frombuffer(mapping, dtype=np.uint8)   # room to align; zero, lazily mapped
     region = raw[(-raw.ctypes.data) % HUGE_PAGE:][:size]
     populate(region, huge=True)
     return region[:nbytes]
