@@ -16,8 +16,10 @@ local bus, over SocketCAN where the kernel has it; warm and cold numba caches), 
     bus            lock-step real-time factor over the local bus (plant node loop time)
     socketcan      the same over SocketCAN, or why not
     realtime       missed-deadline rate of a --realtime run
-    jitter         how often the machine stalls a running loop (gaps > 20 us between two
-                   clock reads, per second): the floor under the real-time figure
+    jitter         how often the machine stalls a running loop on each core (gaps > 20 us
+                   between two clock reads, per second), and the floor that sets under the
+                   real-time figure: the deadlines a 10 kHz loop whose work cost nothing
+                   would miss here, on one core and across the bus run's two
     first_tick     `hil run` start -> first tick [s], warm and cold numba cache
     memory         peak resident memory [MB] of the host and of the largest node, short
                    and long run (growth with run length)
@@ -273,22 +275,50 @@ def bench_realtime(duration: float) -> dict:
 
 
 def bench_jitter(seconds: float) -> dict:
-    """How often this machine takes the CPU away from a running process: a compiled loop
-    that only reads CLOCK_MONOTONIC, on one core, records every gap longer than
-    spin_probe.GAP_NS (20 us) between two reads (interrupts, the hypervisor, other processes). A
-    real-time tick of 100 us misses its deadline when a node loses most of a period at
-    the wrong moment: this is the floor the --realtime figure sits on."""
-    from hil.nodes.spin_probe import GAP_NS, stalls
+    """How often this machine takes the CPU away from a running process, and the floor
+    that sets under --realtime. A compiled loop that only reads CLOCK_MONOTONIC records
+    every gap longer than spin_probe.GAP_NS (20 us) between two reads (interrupts, the
+    hypervisor, other processes), `seconds` on each core in turn (pinned; the other core
+    left free, as the real-time nodes leave it most of a period: two spinning probes at
+    once would take the CPU from every other task and measure themselves). Replayed under a
+    paced 10 kHz loop whose work costs nothing (`spin_probe.missed_floor`), the stalls give
+    the deadlines any program misses here: on one core, and for the bus run's exchange
+    (PlantSample from the plant's core to the firmware's, GateCommand back), the two cores'
+    records laid on one time base (as if their stalls were independent; if they come
+    together the exchange's floor is the one core's). Stall figures are per core, averaged."""
+    from hil.nodes.spin_probe import GAP_NS, missed_floor, stalls
 
-    gaps = np.zeros((200_000, 2), dtype=np.int64)
-    stalls(1_000_000, gaps)  # compile or load
-    n = int(stalls(int(seconds * 1e9), gaps))
-    g = gaps[:n, 1] / 1000.0  # [us]
-    return {"seconds": seconds, "gap_us": GAP_NS / 1000, "stalls_per_s": n / seconds,
-            "stolen_fraction": float(g.sum() * 1e-6 / seconds),
-            "over_50us_per_s": float((g > 50).sum() / seconds),
-            "over_100us_per_s": float((g > 100).sum() / seconds),
-            "p50_us": float(np.median(g)) if n else 0.0, "max_us": float(g.max()) if n else 0.0}
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    cores = min(2, len(cpus)) if cpus else 1
+    gaps = np.zeros((cores, 200_000, 2), dtype=np.int64)
+    counts = np.zeros(cores, dtype=np.int64)
+    duration = int(seconds * 1e9)
+    stalls(0, 1_000_000, gaps[0])  # compile or load
+    try:
+        for c in range(cores):
+            if cpus:
+                os.sched_setaffinity(0, {cpus[c]})
+            counts[c] = stalls(time.monotonic_ns(), duration, gaps[c])
+    finally:
+        if cpus:
+            os.sched_setaffinity(0, cpus)
+    g = np.concatenate([gaps[c, :counts[c], 1] for c in range(cores)]) / 1000.0  # [us]
+    per_core = seconds * cores
+    period = 100_000  # [ns] the drives' tick
+    one = [missed_floor(gaps[c:c + 1], counts[c:c + 1], duration, period, np.array([0]))
+           for c in range(cores)]
+    ticks = max(int(one[0][1]), 1)
+    chain = np.array([0, 1, 0]) if cores == 2 else np.array([0, 0, 0])
+    exchange, _ = missed_floor(gaps, counts, duration, period, chain)
+    return {"seconds": seconds, "cores": cores, "gap_us": GAP_NS / 1000,
+            "stalls_per_s": len(g) / per_core,
+            "stolen_fraction": float(g.sum() * 1e-6 / per_core),
+            "over_50us_per_s": float((g > 50).sum() / per_core),
+            "over_100us_per_s": float((g > 100).sum() / per_core),
+            "p50_us": float(np.median(g)) if len(g) else 0.0,
+            "max_us": float(g.max()) if len(g) else 0.0,
+            "floor_one_core": float(np.mean([int(m) for m, _ in one])) / ticks,
+            "floor_exchange": int(exchange) / ticks}
 
 
 def bench_first_tick(cold: bool) -> dict:
@@ -405,7 +435,7 @@ def run_bench(*, quick: bool = False, cold: bool = True, say=lambda line: None) 
     res["breakdown"] = bench_breakdown("srm-loria", 0.05 if quick else 0.5)
     say("bus: --realtime run")
     res["realtime"] = bench_realtime(0.05 if quick else 10.0)
-    res["jitter"] = bench_jitter(0.1 if quick else 2.0)
+    res["jitter"] = bench_jitter(0.05 if quick else 10.0)  # a core: as long as the --realtime run
     say("start-up: first tick (warm" + (", cold" if cold else "") + ")")
     res["first_tick"] = bench_first_tick(cold)
     say("memory")
@@ -487,10 +517,13 @@ def format_table(res: dict) -> str:
         f"missed ({100 * r['missed_fraction']:.3f} %)")
     j = res.get("jitter")
     if j:
-        add(f"machine jitter (a bare compiled loop on one core, {j['seconds']:g} s): "
-            f"{j['stalls_per_s']:.0f} stalls > {j['gap_us']:.0f} us per second, "
+        add(f"machine jitter (a bare compiled loop, {j['seconds']:g} s on each of {j['cores']} cores): "
+            f"{j['stalls_per_s']:.0f} stalls > {j['gap_us']:.0f} us per second a core, "
             f"{j['over_50us_per_s']:.0f} > 50 us, {j['over_100us_per_s']:.0f} > 100 us, "
             f"longest {j['max_us']:.0f} us, {100 * j['stolen_fraction']:.1f} % of the time")
+        add(f"  real-time floor: a 10 kHz loop whose work cost nothing would miss "
+            f"{100 * j['floor_one_core']:.3f} % of its deadlines on one core, "
+            f"{100 * j['floor_exchange']:.3f} % with the bus run's exchange across the cores")
     f = res["first_tick"]
     cold = "not measured" if f["cold_s"] is None else f"{f['cold_s']:.2f} s"
     add(f"hil run -> first tick: warm {f['warm_s']:.2f} s, cold numba cache {cold}")
@@ -573,12 +606,19 @@ def closing_note(res: dict) -> str:
                    "2 cores)")
             j = res.get("jitter")
             if j:
-                why += (f"; a bare compiled loop on one core loses the CPU {j['over_50us_per_s']:.0f} "
+                why += (f"; a bare compiled loop loses its core {j['over_50us_per_s']:.0f} "
                         f"times a second for more than 50 us ({j['over_100us_per_s']:.0f} for more "
                         f"than 100 us), {100 * j['stolen_fraction']:.1f} % of its time, and each "
-                        "node stalled that long at the wrong moment is a miss: a run misses about "
-                        "as many deadlines as its nodes lose time (the stalls stay at SCHED_FIFO "
-                        "without the kernel's RT throttling: they are the hypervisor's)")
+                        "node stalled that long at the wrong moment is a miss (the stalls stay at "
+                        "SCHED_FIFO without the kernel's RT throttling: they are the hypervisor's). "
+                        "Replayed under a 10 kHz loop whose work costs nothing, the same stalls "
+                        f"miss {100 * j['floor_one_core']:.3f} % of the deadlines on one core and "
+                        f"{100 * j['floor_exchange']:.3f} % for the plant -> firmware -> plant "
+                        "exchange across the two cores: "
+                        + ("the target is below this machine's floor, whatever the code does"
+                           if j["floor_exchange"] >= c["limit"] else
+                           "the rest of the gap is the exchange's own time, in which a shorter "
+                           "stall is enough to miss"))
             notes.append(f"{t}: {100 * c['value']:.3f} % missed: {why}.")
         elif t.startswith("hil run"):
             notes.append(f"{t}: {c['value']:.2f} s: interpreter start, imports and numba cache "

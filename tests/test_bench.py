@@ -78,17 +78,61 @@ def test_hil_run_wrapper_reports_first_tick_memory_and_realtime():
 
 
 def test_the_jitter_probe_records_only_gaps_over_its_threshold_in_order():
+    import time
+
     from hil.nodes.spin_probe import GAP_NS, stalls
 
     out = np.zeros((10_000, 2), dtype=np.int64)
-    n = stalls(20_000_000, out)  # 20 ms
+    start = time.monotonic_ns() + 5_000_000
+    n = stalls(start, 20_000_000, out)  # waits 5 ms, then 20 ms
+    assert time.monotonic_ns() >= start + 20_000_000
     assert 0 <= n < len(out)
     assert np.all(out[:n, 1] > GAP_NS)  # (offset, length) [ns], every one a real gap
+    assert np.all(out[:n, 0] >= 0)  # offsets from the common start
     assert np.all(np.diff(out[:n, 0]) > 0) and (n == 0 or out[n - 1, 0] < 25_000_000)
     j = bench.bench_jitter(0.05)
     assert j["gap_us"] == GAP_NS / 1000 and 0.0 <= j["stolen_fraction"] < 1.0
     assert j["stalls_per_s"] >= j["over_50us_per_s"] >= j["over_100us_per_s"] >= 0
     assert j["max_us"] >= j["p50_us"] >= 0
+    assert 0.0 <= j["floor_one_core"] <= 1.0 and 0.0 <= j["floor_exchange"] <= 1.0
+
+
+def _gaps(*per_core):
+    """spin_probe's record of hand-made stalls: per core, (start, end) [us] pairs."""
+    n = max(len(c) for c in per_core) or 1
+    gaps = np.zeros((len(per_core), n, 2), dtype=np.int64)
+    for c, stalls in enumerate(per_core):
+        for i, (start, end) in enumerate(stalls):
+            gaps[c, i] = (start * 1000, (end - start) * 1000)
+    return gaps, np.array([len(c) for c in per_core], dtype=np.int64)
+
+
+def test_the_real_time_floor_counts_the_ticks_a_stall_makes_late():
+    """A zero-cost 10 kHz tick is late when its core is stalled through its deadline, or
+    (the exchange) when a later stage finds its core stalled until after it."""
+    from hil.nodes.spin_probe import missed_floor
+
+    us = 1000
+    one = np.array([0])
+    exchange = np.array([0, 1, 0])
+    assert tuple(missed_floor(*_gaps([]), 1000 * us, 100 * us, one)) == (0, 10)
+    # a stall from 150 to 420 us: the ticks due at 200 and 300 us end at 420 (late), the
+    # one due at 100 us ran before it, the one due at 400 us ends at 420 (in time)
+    assert tuple(missed_floor(*_gaps([(150, 420)]), 1000 * us, 100 * us, one)) == (2, 10)
+    # two stalls back to back hold the core until the second one ends; 1 us apart, a
+    # zero-cost tick runs in between
+    assert missed_floor(*_gaps([(150, 290), (290, 410)]), 1000 * us, 100 * us, one)[0] == 2
+    assert missed_floor(*_gaps([(150, 290), (291, 410)]), 1000 * us, 100 * us, one)[0] == 1
+    # the firmware's core stalled from 190 to 290 us: the GateCommand of the tick due at
+    # 200 us still comes back in time; stalled to 320 us, it comes back late
+    assert missed_floor(*_gaps([], [(190, 290)]), 1000 * us, 100 * us, exchange)[0] == 0
+    assert missed_floor(*_gaps([], [(190, 320)]), 1000 * us, 100 * us, exchange)[0] == 1
+    assert missed_floor(*_gaps([], [(190, 320)]), 1000 * us, 100 * us, one)[0] == 0
+    # the plant's core free at 200 us, the firmware's until 260 us, by when the plant's is
+    # stalled (250-350 us): that tick is late, the next (due at 300 us) ends at 350 us
+    gaps = _gaps([(250, 350)], [(200, 260)])
+    assert missed_floor(*gaps, 1000 * us, 100 * us, exchange)[0] == 1
+    assert missed_floor(*gaps, 1000 * us, 100 * us, one)[0] == 0   # the plant's core alone
 
 
 def test_checks_and_table_cover_every_target(monkeypatch):
@@ -113,8 +157,10 @@ def test_checks_and_table_cover_every_target(monkeypatch):
         "realtime": {"simulated_s": 10.0, "ticks": 100000, "missed_deadlines": 200,
                      "missed_fraction": 0.002},
         "first_tick": {"warm_s": 2.0, "cold_s": 30.0},
-        "jitter": {"seconds": 2.0, "gap_us": 20.0, "stalls_per_s": 400.0, "stolen_fraction": 0.025,
-                   "over_50us_per_s": 150.0, "over_100us_per_s": 90.0, "p50_us": 30.0, "max_us": 500.0},
+        "jitter": {"seconds": 2.0, "cores": 2, "gap_us": 20.0, "stalls_per_s": 400.0,
+                   "stolen_fraction": 0.025, "over_50us_per_s": 150.0, "over_100us_per_s": 90.0,
+                   "p50_us": 30.0, "max_us": 500.0, "floor_one_core": 0.002,
+                   "floor_exchange": 0.004},
         "memory": {"short_s": 1, "long_s": 4, "node_mb": [100, 100], "host_mb": [200, 210],
                    "node_growth_mb": 0.0, "signals_mb_long": 9.0},
     }
