@@ -310,6 +310,7 @@ def bench_jitter(seconds: float) -> dict:
     ticks = max(int(one[0][1]), 1)
     chain = np.array([0, 1, 0]) if cores == 2 else np.array([0, 0, 0])
     exchange, _ = missed_floor(gaps, counts, duration, period, chain)
+    wake = _wake_lateness(seconds, period)
     return {"seconds": seconds, "cores": cores, "gap_us": GAP_NS / 1000,
             "stalls_per_s": len(g) / per_core,
             "stolen_fraction": float(g.sum() * 1e-6 / per_core),
@@ -318,7 +319,40 @@ def bench_jitter(seconds: float) -> dict:
             "p50_us": float(np.median(g)) if len(g) else 0.0,
             "max_us": float(g.max()) if len(g) else 0.0,
             "floor_one_core": float(np.mean([int(m) for m, _ in one])) / ticks,
-            "floor_exchange": int(exchange) / ticks}
+            "floor_exchange": int(exchange) / ticks, **wake}
+
+
+def _wake_lateness(seconds: float, period_ns: int) -> dict:
+    """How late a timer wakes a sleeping loop here, as the real-time nodes sleep: to
+    SLEEP_MARGIN_NS before each 10 kHz tick, with the scheduling they ask for
+    (HIL_RT_PRIORITY's SCHED_FIFO where permitted, the bench's own thread only, put back
+    after). The share of wake-ups later than the margin plus a period is the share of
+    ticks in which a firmware woken that late answers after the plant's deadline."""
+    from hil.environment import rt_priority_setting
+    from hil.nodes.compiled_io import SLEEP_MARGIN_NS
+    from hil.nodes.spin_probe import wake_lateness
+
+    n = max(int(seconds * 1e9 / period_ns), 10)
+    late = np.zeros(n, dtype=np.int64)
+    wake_lateness(10, period_ns, SLEEP_MARGIN_NS, late)  # compile or load
+    priority, error = rt_priority_setting()
+    scheduling = "SCHED_OTHER"
+    before = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    try:
+        if priority > 0 and not error and before is not None:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+                scheduling = f"SCHED_FIFO {priority}"
+            except OSError:
+                pass
+        wake_lateness(n, period_ns, SLEEP_MARGIN_NS, late)
+    finally:
+        if scheduling != "SCHED_OTHER":
+            os.sched_setscheduler(0, before, os.sched_param(0))
+    us = late / 1000.0
+    return {"wake_scheduling": scheduling, "wake_margin_us": SLEEP_MARGIN_NS / 1000,
+            "wake_p50_us": float(np.median(us)), "wake_p99_us": float(np.percentile(us, 99)),
+            "wake_late_fraction": float(np.mean(late > SLEEP_MARGIN_NS + period_ns))}
 
 
 def bench_first_tick(cold: bool) -> dict:
@@ -524,6 +558,10 @@ def format_table(res: dict) -> str:
         add(f"  real-time floor: a 10 kHz loop whose work cost nothing would miss "
             f"{100 * j['floor_one_core']:.3f} % of its deadlines on one core, "
             f"{100 * j['floor_exchange']:.3f} % with the bus run's exchange across the cores")
+        add(f"  a sleeping loop's timer wake-up ({j['wake_scheduling']}, {j['wake_margin_us']:.0f} us "
+            f"before each tick): p50 {j['wake_p50_us']:.0f} us late, p99 {j['wake_p99_us']:.0f} us; "
+            f"{100 * j['wake_late_fraction']:.2f} % more than {j['wake_margin_us'] + 100:.0f} us late "
+            "(a firmware woken that late misses the tick)")
     f = res["first_tick"]
     cold = "not measured" if f["cold_s"] is None else f"{f['cold_s']:.2f} s"
     add(f"hil run -> first tick: warm {f['warm_s']:.2f} s, cold numba cache {cold}")
@@ -611,14 +649,24 @@ def closing_note(res: dict) -> str:
                         f"than 100 us), {100 * j['stolen_fraction']:.1f} % of its time, and each "
                         "node stalled that long at the wrong moment is a miss (the stalls stay at "
                         "SCHED_FIFO without the kernel's RT throttling: they are the hypervisor's). "
-                        "Replayed under a 10 kHz loop whose work costs nothing, the same stalls "
+                        "Replayed under a 10 kHz loop whose work costs nothing (and which "
+                        "resyncs, as the plant does, when a period behind), the same stalls "
                         f"miss {100 * j['floor_one_core']:.3f} % of the deadlines on one core and "
                         f"{100 * j['floor_exchange']:.3f} % for the plant -> firmware -> plant "
-                        "exchange across the two cores: "
-                        + ("the target is below this machine's floor, whatever the code does"
-                           if j["floor_exchange"] >= c["limit"] else
-                           "the rest of the gap is the exchange's own time, in which a shorter "
-                           "stall is enough to miss"))
+                        "exchange across the two cores"
+                        + ("; the target is below this machine's floor, whatever the code does"
+                           if j["floor_exchange"] >= c["limit"] else ""))
+                if "wake_late_fraction" in j:
+                    why += (f". The nodes sleep between ticks (SCHED_FIFO spinning through "
+                            "every period is stopped by the kernel's RT throttling, 50 ms a "
+                            "second), and a timer here wakes a sleeping loop "
+                            f"{j['wake_p50_us']:.0f} us late at the median, more than "
+                            f"{j['wake_margin_us'] + 100:.0f} us late {100 * j['wake_late_fraction']:.2f} % "
+                            "of the time: each such firmware wake-up is a tick answered after "
+                            "the plant's deadline (the virtual CPU halts when idle and is "
+                            "slow to come back; a guest that polls before halting, cpuidle "
+                            "haltpoll's guest_halt_poll_ns, here 0, or cores kept for the "
+                            "nodes would close most of this part)")
             notes.append(f"{t}: {100 * c['value']:.3f} % missed: {why}.")
         elif t.startswith("hil run"):
             notes.append(f"{t}: {c['value']:.2f} s: interpreter start, imports and numba cache "

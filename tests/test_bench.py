@@ -95,6 +95,7 @@ def test_the_jitter_probe_records_only_gaps_over_its_threshold_in_order():
     assert j["stalls_per_s"] >= j["over_50us_per_s"] >= j["over_100us_per_s"] >= 0
     assert j["max_us"] >= j["p50_us"] >= 0
     assert 0.0 <= j["floor_one_core"] <= 1.0 and 0.0 <= j["floor_exchange"] <= 1.0
+    assert 0.0 <= j["wake_late_fraction"] <= 1.0 and j["wake_p99_us"] >= j["wake_p50_us"] >= 0.0
 
 
 def _gaps(*per_core):
@@ -108,21 +109,23 @@ def _gaps(*per_core):
 
 
 def test_the_real_time_floor_counts_the_ticks_a_stall_makes_late():
-    """A zero-cost 10 kHz tick is late when its core is stalled through its deadline, or
-    (the exchange) when a later stage finds its core stalled until after it."""
+    """A zero-cost 10 kHz tick under the plant's policy: late when its core is stalled
+    from before its start through its deadline, or (the exchange) when a later stage finds
+    its core stalled until after it; reached more than a period late, the schedule starts
+    again from then (a resync, not a miss)."""
     from hil.nodes.spin_probe import missed_floor
 
     us = 1000
     one = np.array([0])
     exchange = np.array([0, 1, 0])
     assert tuple(missed_floor(*_gaps([]), 1000 * us, 100 * us, one)) == (0, 10)
-    # a stall from 150 to 420 us: the ticks due at 200 and 300 us end at 420 (late), the
-    # one due at 100 us ran before it, the one due at 400 us ends at 420 (in time)
-    assert tuple(missed_floor(*_gaps([(150, 420)]), 1000 * us, 100 * us, one)) == (2, 10)
-    # two stalls back to back hold the core until the second one ends; 1 us apart, a
-    # zero-cost tick runs in between
-    assert missed_floor(*_gaps([(150, 290), (290, 410)]), 1000 * us, 100 * us, one)[0] == 2
-    assert missed_floor(*_gaps([(150, 290), (291, 410)]), 1000 * us, 100 * us, one)[0] == 1
+    # a stall from 150 to 420 us: the tick due at 200 us ends at 420 (late); the next one,
+    # reached 120 us after its start, resyncs (the schedule moves by 120 us: 9 ticks in all)
+    assert tuple(missed_floor(*_gaps([(150, 420)]), 1000 * us, 100 * us, one)) == (1, 9)
+    # a stall that starts after a tick's start does not make it late (it ran at once)
+    assert missed_floor(*_gaps([(210, 290)]), 1000 * us, 100 * us, one)[0] == 0
+    # two stalls apart: two late ticks
+    assert missed_floor(*_gaps([(150, 320), (550, 720)]), 1000 * us, 100 * us, one)[0] == 2
     # the firmware's core stalled from 190 to 290 us: the GateCommand of the tick due at
     # 200 us still comes back in time; stalled to 320 us, it comes back late
     assert missed_floor(*_gaps([], [(190, 290)]), 1000 * us, 100 * us, exchange)[0] == 0
@@ -133,6 +136,15 @@ def test_the_real_time_floor_counts_the_ticks_a_stall_makes_late():
     gaps = _gaps([(250, 350)], [(200, 260)])
     assert missed_floor(*gaps, 1000 * us, 100 * us, exchange)[0] == 1
     assert missed_floor(*gaps, 1000 * us, 100 * us, one)[0] == 0   # the plant's core alone
+
+
+def test_the_wake_up_probe_records_how_late_each_timer_woke_the_loop():
+    from hil.nodes.spin_probe import wake_lateness
+
+    out = np.full(200, -1, dtype=np.int64)
+    wake_lateness(200, 100_000, 40_000, out)   # 20 ms of 10 kHz wake-ups
+    assert np.all(out >= 0)            # never before the time asked for
+    assert np.median(out) < 100_000    # a timer, not a stall
 
 
 def test_checks_and_table_cover_every_target(monkeypatch):
@@ -160,7 +172,8 @@ def test_checks_and_table_cover_every_target(monkeypatch):
         "jitter": {"seconds": 2.0, "cores": 2, "gap_us": 20.0, "stalls_per_s": 400.0,
                    "stolen_fraction": 0.025, "over_50us_per_s": 150.0, "over_100us_per_s": 90.0,
                    "p50_us": 30.0, "max_us": 500.0, "floor_one_core": 0.002,
-                   "floor_exchange": 0.004},
+                   "floor_exchange": 0.004, "wake_scheduling": "SCHED_FIFO 80", "wake_margin_us": 40.0,
+                   "wake_p50_us": 30.0, "wake_p99_us": 400.0, "wake_late_fraction": 0.02},
         "memory": {"short_s": 1, "long_s": 4, "node_mb": [100, 100], "host_mb": [200, 210],
                    "node_growth_mb": 0.0, "signals_mb_long": 9.0},
     }
