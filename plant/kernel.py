@@ -26,10 +26,11 @@ def kernel(fn=None, **options):
     with options.
 
     Except with inline="always": numba inlines such a kernel into its callers' IR, where it
-    takes the caller's flags, so it gets none of its own, and computes the same called on
-    its own (the Python loop calls `step`) or inlined (the compiled loops inline it, and
-    they have no flags): the bus, batch and Python runs stay bit-identical. Inlined into a
-    kernel (`_rates` into the integrators), it is contracted with it."""
+    takes the caller's flags, so it gets no fastmath of its own, and computes the same
+    called on its own (the Python loop calls `step`) or inlined (the compiled loops inline
+    it, and they have no fastmath): the bus, batch and Python runs stay bit-identical.
+    Inlined into a kernel (`_rates` into the integrators), it is contracted with it. The
+    error model it keeps: it changes no bits, and the generated loops have it too."""
     options = {"cache": True, "error_model": "numpy", **options}
     if options.get("inline") != "always":
         options.setdefault("fastmath", set(FASTMATH))
