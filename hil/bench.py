@@ -307,9 +307,8 @@ def bench_jitter(seconds: float) -> dict:
     period = 100_000  # [ns] the drives' tick
     one = [missed_floor(gaps[c:c + 1], counts[c:c + 1], duration, period, np.array([0]))
            for c in range(cores)]
-    ticks = max(int(one[0][1]), 1)
     chain = np.array([0, 1, 0]) if cores == 2 else np.array([0, 0, 0])
-    exchange, _ = missed_floor(gaps, counts, duration, period, chain)
+    exchange, exchange_ticks = missed_floor(gaps, counts, duration, period, chain)
     wake = _wake_lateness(seconds, period)
     return {"seconds": seconds, "cores": cores, "gap_us": GAP_NS / 1000,
             "stalls_per_s": len(g) / per_core,
@@ -318,8 +317,8 @@ def bench_jitter(seconds: float) -> dict:
             "over_100us_per_s": float((g > 100).sum() / per_core),
             "p50_us": float(np.median(g)) if len(g) else 0.0,
             "max_us": float(g.max()) if len(g) else 0.0,
-            "floor_one_core": float(np.mean([int(m) for m, _ in one])) / ticks,
-            "floor_exchange": int(exchange) / ticks, **wake}
+            "floor_one_core": float(np.mean([int(m) / max(int(k), 1) for m, k in one])),
+            "floor_exchange": int(exchange) / max(int(exchange_ticks), 1), **wake}
 
 
 def _wake_lateness(seconds: float, period_ns: int) -> dict:
@@ -338,6 +337,7 @@ def _wake_lateness(seconds: float, period_ns: int) -> dict:
     priority, error = rt_priority_setting()
     scheduling = "SCHED_OTHER"
     before = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    before_param = os.sched_getparam(0) if before is not None else None
     try:
         if priority > 0 and not error and before is not None:
             try:
@@ -348,7 +348,7 @@ def _wake_lateness(seconds: float, period_ns: int) -> dict:
         wake_lateness(n, period_ns, SLEEP_MARGIN_NS, late)
     finally:
         if scheduling != "SCHED_OTHER":
-            os.sched_setscheduler(0, before, os.sched_param(0))
+            os.sched_setscheduler(0, before, before_param)
     us = late / 1000.0
     return {"wake_scheduling": scheduling, "wake_margin_us": SLEEP_MARGIN_NS / 1000,
             "wake_p50_us": float(np.median(us)), "wake_p99_us": float(np.percentile(us, 99)),
