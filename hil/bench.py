@@ -324,30 +324,24 @@ def bench_jitter(seconds: float) -> dict:
 def _wake_lateness(seconds: float, period_ns: int) -> dict:
     """How late a timer wakes a sleeping loop here, as the real-time nodes sleep: to
     SLEEP_MARGIN_NS before each 10 kHz tick, with the scheduling they ask for
-    (HIL_RT_PRIORITY's SCHED_FIFO where permitted, the bench's own thread only, put back
-    after). The share of wake-ups later than the margin plus a period is the share of
-    ticks in which a firmware woken that late answers after the plant's deadline."""
-    from hil.environment import rt_priority_setting
+    (node_main.realtime_scheduling, for the bench's own thread, put back after). The share
+    of wake-ups later than the margin plus a period is the share of ticks in which a
+    firmware woken that late answers after the plant's deadline."""
     from hil.nodes.compiled_io import SLEEP_MARGIN_NS
+    from hil.nodes.node_main import realtime_scheduling
     from hil.nodes.spin_probe import wake_lateness
 
     n = max(int(seconds * 1e9 / period_ns), 10)
     late = np.zeros(n, dtype=np.int64)
     wake_lateness(10, period_ns, SLEEP_MARGIN_NS, late)  # compile or load
-    priority, error = rt_priority_setting()
-    scheduling = "SCHED_OTHER"
-    before = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
-    before_param = os.sched_getparam(0) if before is not None else None
+    can_restore = hasattr(os, "sched_getscheduler")
+    if can_restore:
+        before, before_param = os.sched_getscheduler(0), os.sched_getparam(0)
+    scheduling = realtime_scheduling()
     try:
-        if priority > 0 and not error and before is not None:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-                scheduling = f"SCHED_FIFO {priority}"
-            except OSError:
-                pass
         wake_lateness(n, period_ns, SLEEP_MARGIN_NS, late)
     finally:
-        if scheduling != "SCHED_OTHER":
+        if can_restore:
             os.sched_setscheduler(0, before, before_param)
     us = late / 1000.0
     return {"wake_scheduling": scheduling, "wake_margin_us": SLEEP_MARGIN_NS / 1000,

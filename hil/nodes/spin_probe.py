@@ -29,7 +29,7 @@ from numba import njit
 
 from hil.bus.native import clock_ns, sleep_until_ns
 
-GAP_NS = 20_000  # [ns] what counts as a stall (hil.bench.JITTER_GAP_NS)
+GAP_NS = 20_000  # [ns] what counts as a stall
 
 
 @njit(cache=True, nogil=True)
@@ -106,7 +106,8 @@ def wake_lateness(n, period_ns, margin_ns, out):
     first = clock_ns() + period_ns
     for k in range(n):
         wake = first + k * period_ns - margin_ns
-        sleep_until_ns(wake)
+        while sleep_until_ns(wake) != 0:   # EINTR (a signal): the wake-up is still due
+            pass
         late = clock_ns() - wake
         out[k] = late
         if late > period_ns:
