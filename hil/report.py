@@ -127,11 +127,14 @@ def tracking_metrics(signals, mode: str) -> dict:
         b = min(n, a + METRICS_CHUNK)
         err = np.asarray(true[a:b], dtype=np.float64) - np.asarray(ref[a:b], dtype=np.float64)
         half = np.asarray(t[a:b]) >= half_from
-        sq += float(np.dot(err, err))
+        # sums of squares, not np.dot: BLAS's dot spreads a long vector over threads that
+        # then spin, taking the core of the run next to it (two sweep points at once ran
+        # at a third of their speed)
+        sq += float(np.square(err).sum())
         worst = max(worst, float(np.max(np.abs(err))))
         tail = err[half]
         if len(tail):
-            sq_half += float(np.dot(tail, tail))
+            sq_half += float(np.square(tail).sum())
             worst_half = max(worst_half, float(np.max(np.abs(tail))))
             n_half += len(tail)
     unit = "rad/s" if mode == "speed" else "rad"

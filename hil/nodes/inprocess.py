@@ -83,10 +83,13 @@ def assemble_signals(scenario, host, plant_names, plant_rows, probe_names, probe
     n = min(len(plant_rows), len(probe_rows))
     ticks = np.arange(n)
     signals = {"t": ticks * scenario.tick, "ref": host.reference_at_tick(ticks)}
+    # the signals are columns of the row sets, not copies: a copy of every column would
+    # fault in fresh pages for all of them (some 3 ms a 2 s run), for arrays that are
+    # mostly written to signals.npz or reduced to a few figures
     for i, name in enumerate(plant_names):
-        signals[name] = np.array(plant_rows[:n, i])
+        signals[name] = plant_rows[:n, i]
     for i, name in enumerate(probe_names):
-        signals[f"fw_{name}"] = np.array(probe_rows[:n, i])
+        signals[f"fw_{name}"] = probe_rows[:n, i]
     return signals
 
 

@@ -73,6 +73,7 @@ def run_point(task: dict) -> dict:
                                  bus=task["bus"] or "auto", say=lambda line: None,
                                  plot=keep is not None, record_frames=keep is not None)
         row.update(row_of(result, report))
+        del result, report  # freeing the run's arrays is the point's own time, not the sweep's
     except HilError as exc:
         row["error"] = str(exc)
     except Exception as exc:  # a point that raises is a row, never a failed sweep
