@@ -34,7 +34,7 @@ import numpy as np
 
 from firmware import board
 from firmware.isr import IsrSpec
-from firmware.scheduler import new_timing, ticks_per
+from firmware.scheduler import COLD_CALLS, new_timing, ticks_per
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,7 @@ class Firmware:
         params = self.make_params(cfg, {**board.board_values(board_cfg), "tick": tick})
         state = self.make_state(params)
         counters = np.zeros(len(self.isrs), dtype=np.int64)
-        timing = new_timing([round(s.budget * 1e9) for s in self.isrs_for(tick)])
+        timing = new_timing([round(s.budget * 1e9) for s in self.isrs_for(tick)], COLD_CALLS)
         probe = np.zeros(max(len(self.probe_names), 1), dtype=np.float64)
         return board.new_inputs(), state, params, board.new_outputs(), counters, timing, probe
 

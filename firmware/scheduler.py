@@ -15,6 +15,27 @@ Timing: each call's duration is measured with `firmware.clock.monotonic_ns` and 
 into a fixed-size record per ISR (count, sum, min, max, worst tick, histogram), so memory
 does not grow with the run. Histogram bins: 1 ns wide below 4096 ns, then 64 bins per
 octave up to about 68 s: percentiles are exact to 1 ns under 4 us and to 1.1 % above.
+
+Cold calls: the first `COLD_CALLS` calls of each ISR in a run find cold instruction and
+data caches, untouched pages and untrained branch predictors, and take several times a
+warm call (25-40 us against the 20 us budget of the shipped fast ISRs on this machine,
+where a warm call takes well under 1 us). They are a fact of the host, not of the
+firmware, so they are counted and kept apart: `record_call` counts them (the count stays
+one per tick, and the histogram holds every call counted) and writes each one's duration
+to its own slot (T_COLD_NS), but not into the sum, min, max, worst tick or overruns, which
+describe the calls after them (hil.timing takes them out of the percentiles too). The
+record says how many first calls are cold (T_COLD, set by `new_timing`;
+`Firmware.new_memory` gives a run's record `COLD_CALLS`, a record built by hand has none
+unless asked), so the rule lives here and every runner (the compiled and the Python loops,
+in-process and on the bus) follows it through the firmware's own `record_call`: nothing in
+a runner changes, and the run's signals and frames are those of a record without cold
+calls, bit for bit. Labelling rather than a warm-up run before tick 0: a warm-up would
+have to be run by each runner, inside each compiled loop (the loop holds its own copy of
+the ISR's machine code), on a scratch copy of the firmware's state and the plant's first
+sample, and would still leave the run's own state's pages cold; the label needs none of
+that and stays true whatever made the first calls slow. A later slow call (a preemption by
+the host's OS, hundreds of us at a random tick, or a real slow path) is an overrun as
+before.
 """
 import math
 
@@ -32,9 +53,15 @@ BINS_PER_OCTAVE = 64
 N_OCTAVES = 24
 N_BINS = LINEAR_NS + BINS_PER_OCTAVE * N_OCTAVES
 
-# timing record layout, int64[n_isr, TIMING_WIDTH]
-T_COUNT, T_SUM, T_MIN, T_MAX, T_WORST_TICK, T_OVERRUNS, T_BUDGET = range(7)
-T_HIST = 8
+COLD_CALLS = 2      # the first calls of each ISR in a run that are cold (not in min, max, overruns)
+MAX_COLD_CALLS = 4  # slots of the record for the cold calls' durations
+
+# timing record layout, int64[n_isr, TIMING_WIDTH]. T_COUNT and the histogram hold every
+# call; T_SUM, T_MIN, T_MAX, T_WORST_TICK and T_OVERRUNS the calls after the cold ones;
+# T_COLD the number of first calls that are cold, T_COLD_NS.. their durations in call order
+T_COUNT, T_SUM, T_MIN, T_MAX, T_WORST_TICK, T_OVERRUNS, T_BUDGET, T_COLD = range(8)
+T_COLD_NS = 8
+T_HIST = T_COLD_NS + MAX_COLD_CALLS
 TIMING_WIDTH = T_HIST + N_BINS
 
 
@@ -49,12 +76,21 @@ def ticks_per(period: float, tick: float) -> int:
     return int(whole)
 
 
-def new_timing(budgets_ns) -> np.ndarray:
-    """A zeroed timing record for ISRs with the given budgets [ns]."""
+def new_timing(budgets_ns, cold_calls: int = 0) -> np.ndarray:
+    """A zeroed timing record for ISRs with the given budgets [ns], whose first
+    `cold_calls` calls each are cold (a run's record: COLD_CALLS)."""
+    if not 0 <= cold_calls <= MAX_COLD_CALLS:
+        raise ValueError(f"cold_calls must be 0 to {MAX_COLD_CALLS}, got {cold_calls!r}")
     timing = np.zeros((len(budgets_ns), TIMING_WIDTH), dtype=np.int64)
     timing[:, T_MIN] = np.iinfo(np.int64).max
     timing[:, T_BUDGET] = np.asarray(budgets_ns, dtype=np.int64)
+    timing[:, T_COLD] = cold_calls
     return timing
+
+
+def cold_durations(row: np.ndarray) -> np.ndarray:
+    """The durations [ns] of the cold calls one ISR's record row holds (int64, call order)."""
+    return row[T_COLD_NS:T_COLD_NS + min(int(row[T_COLD]), int(row[T_COUNT]))]
 
 
 @njit(cache=True, nogil=True)
@@ -85,9 +121,14 @@ def bin_lower_ns(b: int) -> float:
 
 @njit(cache=True, nogil=True)
 def record_call(timing, index, ns, tick):
-    """Fold one call of ISR `index` that took `ns` at `tick` into the timing record."""
+    """Fold one call of ISR `index` that took `ns` at `tick` into the timing record; one of
+    its first T_COLD calls goes to its own slot, not into min, max, worst tick, overruns."""
     row = timing[index]
     row[T_COUNT] += 1
+    row[T_HIST + bin_of(ns)] += 1
+    if row[T_COUNT] <= row[T_COLD]:
+        row[T_COLD_NS + row[T_COUNT] - 1] = ns
+        return
     row[T_SUM] += ns
     if ns < row[T_MIN]:
         row[T_MIN] = ns
@@ -96,7 +137,6 @@ def record_call(timing, index, ns, tick):
         row[T_WORST_TICK] = tick
     if ns > row[T_BUDGET]:
         row[T_OVERRUNS] += 1
-    row[T_HIST + bin_of(ns)] += 1
 
 
 @njit(cache=True, nogil=True)

@@ -2,10 +2,14 @@
 and the measurement of one ISR over input vectors that the pytest plugin is built on.
 
 In a run: `isr_statistics` turns the fixed-size record (count, sum, min, max, worst tick,
-overruns, histogram; firmware.scheduler) of each ISR into the figures of report.json:
-calls, min, mean, p50, p99, p99.9, max, the tick of the worst call, the histogram, the
-budget, overruns, the load as a share of the period, and target-time estimates from the
-scenario's host-to-target scale. `clock_overhead_ns` measures what one measurement itself
+overruns, cold calls, histogram; firmware.scheduler) of each ISR into the figures of
+report.json: calls, min, mean, p50, p99, p99.9, max, the tick of the worst call, the
+histogram, the budget, overruns, the load as a share of the period, and target-time
+estimates from the scenario's host-to-target scale. The run's first calls of each ISR are
+cold (firmware.scheduler.COLD_CALLS): `calls` and the histogram count them, `cold_calls`,
+`cold_ns` and `cold_max_ns` give them, and every other figure (min to max, worst tick,
+overruns, load, percentiles) is of the calls after them, so an overrun is a call of a
+warm ISR that took longer than its budget. `clock_overhead_ns` measures what one measurement itself
 costs (the `--realtime` overrun policy is hil.overrun's); `summary_lines` prints the
 figures for `hil run`, with each ISR's cycles on the scenario's target (`cycles_line`,
 the figures of hil.cycles.run).
@@ -29,9 +33,9 @@ from numba import njit
 
 from firmware import board
 from firmware.clock import monotonic_ns
-from firmware.scheduler import (N_BINS, T_BUDGET, T_COUNT, T_HIST, T_MAX, T_MIN,
-                                T_OVERRUNS, T_SUM, T_WORST_TICK, bin_lower_ns, due,
-                                new_timing)
+from firmware.scheduler import (COLD_CALLS, N_BINS, T_BUDGET, T_COUNT, T_HIST, T_MAX, T_MIN,
+                                T_OVERRUNS, T_SUM, T_WORST_TICK, bin_lower_ns, bin_of,
+                                cold_durations, due, new_timing)
 
 PERCENTILES = (50.0, 99.0, 99.9)
 
@@ -57,7 +61,12 @@ def isr_statistics(timing: np.ndarray, specs, host_to_target: float = 1.0) -> li
     for row, spec in zip(timing, specs):
         count = int(row[T_COUNT])
         hist = row[T_HIST:T_HIST + N_BINS]
-        mean = row[T_SUM] / count if count else float("nan")
+        cold = cold_durations(row)
+        warm = count - len(cold)  # the calls after the cold ones: every figure but the count
+        warm_hist = hist.copy()
+        for ns in cold:
+            warm_hist[bin_of(ns)] -= 1
+        mean = row[T_SUM] / warm if warm else float("nan")
         nonzero = np.nonzero(hist)[0]
         stats = {
             "name": spec.name,
@@ -65,17 +74,20 @@ def isr_statistics(timing: np.ndarray, specs, host_to_target: float = 1.0) -> li
             "period_ns": spec.period * 1e9,
             "budget_ns": float(row[T_BUDGET]),
             "calls": count,
-            "min_ns": float(row[T_MIN]) if count else float("nan"),
+            "cold_calls": len(cold),
+            "cold_ns": [float(ns) for ns in cold],
+            "cold_max_ns": float(cold.max()) if len(cold) else float("nan"),
+            "min_ns": float(row[T_MIN]) if warm else float("nan"),
             "mean_ns": float(mean),
-            "max_ns": float(row[T_MAX]) if count else float("nan"),
-            "worst_tick": int(row[T_WORST_TICK]),
+            "max_ns": float(row[T_MAX]) if warm else float("nan"),
+            "worst_tick": int(row[T_WORST_TICK]) if warm else -1,
             "overruns": int(row[T_OVERRUNS]),
-            "load": float(mean / (spec.period * 1e9)) if count else float("nan"),
+            "load": float(mean / (spec.period * 1e9)) if warm else float("nan"),
             "histogram": {"bin_lower_ns": [bin_lower_ns(int(b)) for b in nonzero],
                           "counts": [int(hist[b]) for b in nonzero]},
         }
         for q in PERCENTILES:
-            stats[f"p{q:g}_ns".replace(".", "_")] = percentile_ns(hist, q)
+            stats[f"p{q:g}_ns".replace(".", "_")] = percentile_ns(warm_hist, q)
         stats["target"] = {
             "host_to_target": host_to_target,
             "mean_ns": stats["mean_ns"] * host_to_target,
@@ -119,13 +131,16 @@ def summary_lines(isr_timing: dict) -> list[str]:
             continue
         us = {k: s[k] / 1e3 for k in ("min_ns", "mean_ns", "p50_ns", "p99_ns", "p99_9_ns", "max_ns",
                                       "budget_ns")}
+        cold = s.get("cold_ns") or []
         lines.append(
             f"  ISR {s['name']:<20} calls {s['calls']:>7}  min {us['min_ns']:.2f}  mean {us['mean_ns']:.2f}"
             f"  p50 {us['p50_ns']:.2f}  p99 {us['p99_ns']:.2f}  p99.9 {us['p99_9_ns']:.2f}"
             f"  max {us['max_ns']:.1f} us (tick {s['worst_tick']})  budget {us['budget_ns']:.0f} us"
             f"  overruns {s['overruns']}  load {100 * s['load']:.2f} %"
             + (f"  target x{s['target']['host_to_target']:g}: p99.9 "
-               f"{s['target']['p99_9_ns'] / 1e3:.2f} us" if s["target"]["host_to_target"] != 1 else ""))
+               f"{s['target']['p99_9_ns'] / 1e3:.2f} us" if s["target"]["host_to_target"] != 1 else "")
+            + (f"  (first {len(cold)} calls cold: {', '.join(f'{ns / 1e3:.1f}' for ns in cold)} us, "
+               f"not in the figures)" if cold else ""))
         if s.get("cycles"):
             lines.append(cycles_line(s["name"], s["cycles"]))
     overhead = isr_timing.get("measurement_overhead")
@@ -454,6 +469,9 @@ def measure_isr(isr, vectors, state, params, outputs=None, *, repeats: int = 5, 
                 budget: float | None = None) -> IsrMeasurement:
     """Time every call of `isr` over `vectors`, `warmup` unrecorded passes then `repeats`.
 
+    The warm-up passes (unless warmup=0) make at least firmware.scheduler.COLD_CALLS calls,
+    so a cold first call is never a figure of the measurement, as in a run's record.
+
     `isr`: a declared ISR (or IsrSpec; a plain @njit function with period= and budget=).
     `vectors`: IsrVectors, INPUTS_DTYPE records or a dict of input register -> values.
     `state`, `params`, `outputs`: the (1,) records it runs on (outputs default to fresh
@@ -465,6 +483,8 @@ def measure_isr(isr, vectors, state, params, outputs=None, *, repeats: int = 5, 
         raise ValueError(f"measure {spec.name}: need repeats >= 1 and warmup >= 0, got {repeats}, {warmup}")
     if not host_to_target > 0:
         raise ValueError(f"measure {spec.name}: host_to_target must be > 0, got {host_to_target}")
+    if warmup:
+        warmup = max(warmup, -(-COLD_CALLS // max(len(vectors), 1)))
     inputs = board.new_inputs()
     state_now, outputs_now = state.copy(), outputs.copy()
     if vectors.states is not None:

@@ -8,8 +8,9 @@ from numba import njit
 
 from firmware import board
 from firmware.isr import REGISTRY, isr
-from firmware.scheduler import (T_COUNT, T_HIST, T_MAX, T_MIN, T_OVERRUNS, T_WORST_TICK,
-                                bin_lower_ns, bin_of, due, new_timing, record_call, resync)
+from firmware.scheduler import (MAX_COLD_CALLS, T_COUNT, T_HIST, T_MAX, T_MIN, T_OVERRUNS,
+                                T_SUM, T_WORST_TICK, bin_lower_ns, bin_of, cold_durations, due,
+                                new_timing, record_call, resync)
 from hil.timing import percentile_ns
 from plant.sensors import SensorParams, new_rng, sample
 
@@ -88,6 +89,27 @@ def test_timing_record_counts_extremes_overruns_and_percentiles():
     assert percentile_ns(hist, 50) == float(np.percentile(durations, 50, method="inverted_cdf"))
     # above 4096 ns bins are 1/64 octave wide: the percentile is within 1.1 %
     assert percentile_ns(hist, 100) == pytest.approx(250_000, rel=0.011)
+
+
+def test_cold_first_calls_are_counted_apart_from_the_runs_figures():
+    """The first calls of a run's record are cold: counted and kept, but not its min, max,
+    worst tick or overruns; a slow call after them is an overrun."""
+    timing = new_timing([20_000], cold_calls=2)
+    durations = [38_000, 31_000] + [300 + k for k in range(20)] + [250_000] + [400] * 5
+    for k, ns in enumerate(durations):
+        record_call(timing, 0, ns, k)
+    row = timing[0]
+    assert row[T_COUNT] == len(durations) and row[T_HIST:].sum() == len(durations)
+    assert cold_durations(row).tolist() == [38_000, 31_000]
+    warm = durations[2:]
+    assert row[T_SUM] == sum(warm) and row[T_MIN] == 300 and row[T_MAX] == 250_000
+    assert row[T_OVERRUNS] == 1 and row[T_WORST_TICK] == 22
+    # fewer calls than cold ones: only those made are given
+    short = new_timing([20_000], cold_calls=2)
+    record_call(short, 0, 50_000, 0)
+    assert cold_durations(short[0]).tolist() == [50_000] and short[0, T_OVERRUNS] == 0
+    with pytest.raises(ValueError, match=f"cold_calls must be 0 to {MAX_COLD_CALLS}"):
+        new_timing([20_000], cold_calls=MAX_COLD_CALLS + 1)
 
 
 def test_histogram_bins_are_monotonic_and_invert():

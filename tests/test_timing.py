@@ -9,12 +9,16 @@
   state reproduces the GateCommand the run sent, and the trace-based measurement of
   the SRM current ISR around its worst tick fits its budget.
 - report.json's isr_timing of a run holds every figure for every ISR.
+- Cold calls: a record's first calls are shown apart (not min, max, overruns, percentiles);
+  a run whose first call is slow on purpose reports it cold, and a later slow call as an
+  overrun, in the Python and the compiled in-process loops.
 """
 import numpy as np
 import pytest
 
 import firmware.srm as srm
-from firmware.scheduler import T_OVERRUNS, new_timing, record_call
+import slow_firmware
+from firmware.scheduler import COLD_CALLS, T_OVERRUNS, new_timing, record_call
 from hil.errors import NodeError, ScenarioError
 from hil.nodes.inprocess import run
 from hil.report import build_report
@@ -47,6 +51,40 @@ def test_statistics_of_known_durations():
     lines = summary_lines({"isrs": stats, "measurement_overhead": {"mean_ns": 25.0, "min_ns": 20.0}})
     assert "p99.9" in lines[0] and "(tick 999)" in lines[0] and "overruns 800" in lines[0]
     assert "target x3" in lines[0] and "no calls" in lines[1] and "25 ns" in lines[2]
+
+
+def test_cold_calls_are_shown_apart_from_the_figures():
+    timing = new_timing([20_000, 200_000], cold_calls=2)
+    durations = [40_000, 25_000] + [1_000] * 997 + [60_000]  # two cold calls, one overrun
+    for k, ns in enumerate(durations):
+        record_call(timing, 0, ns, k)
+    s = isr_statistics(timing, SPECS)[0]
+    assert s["calls"] == 1000 and sum(s["histogram"]["counts"]) == 1000
+    assert s["cold_calls"] == 2 and s["cold_ns"] == [40_000, 25_000] and s["cold_max_ns"] == 40_000
+    assert s["overruns"] == 1 and s["worst_tick"] == 999 and s["max_ns"] == 60_000
+    assert s["min_ns"] == 1_000 and s["mean_ns"] == pytest.approx((997 * 1_000 + 60_000) / 998)
+    # of the 998 warm calls, the overrun its top 0.1 % (with the cold ones: the 40 us one)
+    assert s["p99_9_ns"] == pytest.approx(60_000, rel=0.011) and s["p99_ns"] == 1_000
+    line = summary_lines({"isrs": [s]})[0]
+    assert "overruns 1 " in line and "first 2 calls cold: 40.0, 25.0 us" in line
+
+
+@pytest.mark.parametrize("runner", ["python", "compiled"])
+def test_a_slow_first_call_is_cold_and_a_slow_later_call_an_overrun(runner):
+    """A run of a firmware whose first current-ISR call is slow on purpose (1 ms at tick
+    0, tests/slow_firmware.py COLD_START) and once more at a later tick: the first is a
+    cold call, the later one the run's only overrun (the machine may preempt more)."""
+    from hil.nodes.batch import run_batch
+
+    scenario = load_scenario("srm-loria", ['firmware.name="slow_firmware:COLD_START"',
+                                           "scenario.duration=0.01"])
+    result = (run if runner == "python" else run_batch)(scenario)
+    report = build_report(result, {"run": {"mode": runner}})
+    s = report["isr_timing"]["isrs"][0]
+    assert s["name"] == "test.cold_start_current" and s["calls"] == result.ticks == 100
+    assert s["cold_calls"] == COLD_CALLS and s["cold_ns"][0] >= slow_firmware.COLD_SLOW_NS
+    assert s["max_ns"] >= slow_firmware.COLD_SLOW_NS and s["overruns"] >= 1  # the later call
+    assert sum(s["histogram"]["counts"]) == 100
 
 
 class FakeSide:
