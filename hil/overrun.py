@@ -18,9 +18,10 @@ class OverrunPolicy:
     """The `--realtime` overrun policy, as `after_tick(k, side)` of the firmware loop.
 
     Every ISR call longer than its budget is counted in the timing record (T_OVERRUNS) in
-    any run; this decides what the run makes of them (scenario [timing] overrun_policy):
-    "count" counts them all; "grace" excuses those of the first `grace_ticks` ticks (JIT
-    warm-up, page faults, caches: start-up costs a drive would not have); "stop" ends the
+    any run, after the ISR's cold first calls (firmware.scheduler.COLD_CALLS, never an
+    overrun); this decides what the run makes of them (scenario [timing] overrun_policy):
+    "count" counts them all; "grace" excuses those of the first `grace_ticks` ticks (later
+    start-up costs a drive would not have, such as page faults); "stop" ends the
     run with a NodeError at the first overrun after the grace ticks, as a watchdog would.
     """
 

@@ -4,7 +4,8 @@ measures a user's own ISR, prints the summary table and writes the JUnit XML.
 The regressions are the shipped SRM current ISR with one thing added: a float64 path, an
 allocation, an object-mode call (a numba.objmode block, and the whole ISR in object mode),
 or a slow pure path taken on some inputs; each fails the purity check or its 20 us budget
-with a message naming the ISR and, for the budget, the figures and the longest input.
+with a message naming the ISR and, for the budget, the figures and the longest input. An
+ISR slow only on its first (cold) calls fits its budget; slow on every call, it fails.
 The user-ISR test runs an inner pytest session (pytester) on the README's example file.
 """
 import importlib.metadata
@@ -17,7 +18,9 @@ import pytest
 from numba import njit
 
 import firmware.srm as srm
+from firmware.clock import monotonic_ns
 from firmware.isr import IsrSpec
+from firmware.scheduler import COLD_CALLS
 from hil.scenario import load_scenario
 
 pytest_plugins = ["pytester"]
@@ -67,6 +70,23 @@ def with_slow_path(inputs, state, params, outputs):
         for _ in range(60_000):
             x = x * np.float32(0.99999) + np.float32(1e-6)
         state[0].w_est = x
+
+
+COUNTER = np.dtype([("calls", np.int64), ("slow_calls", np.int64)])
+
+
+@njit(**JIT)
+def with_slow_first_calls(inputs, state, params, outputs):
+    """A 100 us busy wait on its first `slow_calls` calls (counted in params, which a
+    measurement does not restore): a cold start made slow on purpose, or, with many, a
+    slow ISR."""
+    p = params[0]
+    p.calls += 1
+    if p.calls <= p.slow_calls:
+        t0 = monotonic_ns()
+        while monotonic_ns() - t0 < 100_000:
+            pass
+    outputs[0].cmp[0] = inputs[0].adc[0]
 
 
 @pytest.fixture(scope="module")
@@ -122,6 +142,23 @@ def test_slow_path_regression_fails_its_budget_with_the_input(isr_timing, memory
     assert any(f"tick {k}:" in worst_line for k in range(40, 200, 40))
     # the same ISR without the slow inputs fits: the budget is about the inputs
     assert isr_timing.check(spec("with_slow_path", with_slow_path), vectors(high_at=()), *memory)
+
+
+def test_cold_first_calls_do_not_fail_a_budget_but_a_slow_isr_does(isr_timing):
+    """The measurement's warm-up makes at least COLD_CALLS calls: an ISR slow only on its
+    first calls fits its budget even at the longest call, one slow on every call fails."""
+    one = {"adc": np.full((1, 4), 2048, dtype=np.int32)}  # one vector: warm-up passes of one call
+
+    def memory(slow_calls):
+        params = np.zeros(1, dtype=COUNTER)
+        params[0]["slow_calls"] = slow_calls
+        return np.zeros(1, dtype=COUNTER), params
+
+    isr = spec("with_slow_first_calls", with_slow_first_calls)
+    m = isr_timing.check(isr, one, *memory(COLD_CALLS), percentile=100.0, purity=False)
+    assert m.percentile_ns(100) < 20e3
+    with pytest.raises(AssertionError, match="over budget: p100 "):
+        isr_timing.check(isr, one, *memory(10**6), percentile=100.0, purity=False, repeats=2)
 
 
 def test_budget_in_target_time(isr_timing, memory):
