@@ -67,6 +67,22 @@ def plot_view(signals) -> Mapping:
     return _PlotView(signals)
 
 
+def trace(ax, view: _PlotView, name: str, color: str, scale: float = 1.0, *, ls="-", lw=1.0,
+          alpha=1.0, label=None) -> None:
+    """Draw signal `name` of `view`: a line, or for a decimated view the band between the
+    smallest and largest value of each span, outlined. Agg strokes a zigzag line of a
+    chopped current over the whole band at every pixel column (0.7 s for three currents
+    of a 10 s run, on the 2-core machine); it fills the same band as one polygon in some
+    30 ms, and the picture is the same."""
+    t, y = view["t"], view[name] * scale
+    if view.step == 1:
+        ax.plot(t, y, color=color, ls=ls, lw=lw, alpha=alpha, label=label)
+        return
+    ax.fill_between((t[0::2] + t[1::2]) / 2, y[0::2], y[1::2], facecolor=color, edgecolor=color,
+                    ls=ls, lw=lw, alpha=alpha)
+    ax.plot([], [], color=color, ls=ls, lw=lw, alpha=alpha, label=label)  # the legend's line
+
+
 def legend(ax) -> None:
     """The axes' legend when something on them is labelled (a run that failed before its
     first tick has nothing to plot, and matplotlib would warn about an empty legend)."""
@@ -103,34 +119,35 @@ def summary_plot(result, report: dict, path) -> None:
 
     ax = axes[0]
     if mode == "speed":
-        lines = (("ref", "k--", 1, 1.0, "reference"), ("w_M", "-", 1, 1.0, "w_M (plant, true)"),
-                 ("fw_w_M_est", "-", 0.8, 0.7, "firmware estimate"))
+        lines = (("ref", "k", "--", 1, 1.0, "reference"), ("w_M", "C0", "-", 1, 1.0, "w_M (plant, true)"),
+                 ("fw_w_M_est", "C1", "-", 0.8, 0.7, "firmware estimate"))
         scale = 1.0
         ax.set_ylabel("speed [rad/s]")
     else:
-        lines = (("ref", "k--", 1, 1.0, "reference"), ("theta_M", "-", 1, 1.0, "theta_M (plant, true)"))
+        lines = (("ref", "k", "--", 1, 1.0, "reference"),
+                 ("theta_M", "C0", "-", 1, 1.0, "theta_M (plant, true)"))
         scale = 180.0 / np.pi
         ax.set_ylabel("angle [deg]")
-    for name, style, lw, alpha, label in lines:
+    for name, color, ls, lw, alpha, label in lines:
         if name in s:  # a run that failed early may have recorded no rows
-            ax.plot(t, s[name] * scale, style, lw=lw, alpha=alpha, label=label)
+            trace(ax, s, name, color, scale, ls=ls, lw=lw, alpha=alpha, label=label)
     legend(ax)
     ax.grid(alpha=0.3)
 
     ax = axes[1]
     for names in CURRENTS:
         if all(n in s for n in names):
-            for n in names:
-                ax.plot(t, s[n], lw=0.7, label=n)
+            for i, n in enumerate(names):
+                trace(ax, s, n, f"C{i}", lw=0.7, label=n)
             break
     ax.set_ylabel("current [A]")
     legend(ax)
     ax.grid(alpha=0.3)
 
     ax = axes[2]
-    for n in ("u_a", "u_b", "u_c"):
+    for i, n in enumerate(("u_a", "u_b", "u_c")):
         if n in s:
-            ax.plot(t, s[n], lw=0.5, label=f"{n} (tick mean)")
+            trace(ax, s, n, f"C{i}", lw=0.5, label=f"{n} (tick mean)")
     ax.set_ylabel("phase voltage [V]")
     ax.set_xlabel("t [s]")
     legend(ax)
