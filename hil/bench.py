@@ -61,7 +61,7 @@ RECORDING_PAIRS = 11     # recorded / bare run pairs per scenario (the cost: the
 TARGET_SWEEP_SPEEDUP = 1.8       # [x] sweep points/s, local cluster against one worker (2 cores)
 TARGET_SWEEP_OVERHEAD = 0.05     # fraction of a point's run time: scheduling, transfer, the row
 SWEEP_GRID = ("motor.r=4.2,4.4,4.6,4.8,5.0,5.2,5.4,5.6", "firmware.k_p=6e3,8e3,1e4,1.2e4,1.4e4")  # 40 points
-SWEEP_ROUNDS = 2  # alternated rounds of the sweep row (cluster, one worker, ...): the best of each
+SWEEP_ROUNDS = 3  # alternated rounds of the sweep row (cluster, one worker, ...): the best of each
 QUICK_SWEEP_GRID = ("motor.r=4.5,5.5", "firmware.k_p=8e3,1.2e4")  # --quick: 4 points of 0.05 s
 
 
@@ -481,7 +481,49 @@ def bench_sweep(grid=SWEEP_GRID, overrides=(), scenario: str = "srm-loria",
                 out[label] = this
             out[label]["points_per_s_runs"] = runs
     out["speedup"] = out["cluster"]["points_per_s"] / out["one_worker"]["points_per_s"]
+    out["ceiling"] = sweep_ceiling(grid, overrides, scenario, rounds=min(rounds, 2))
     return out
+
+
+def sweep_ceiling(grid=SWEEP_GRID, overrides=(), scenario: str = "srm-loria", rounds: int = 2) -> dict:
+    """What this machine's cores give two sweeps' worth of points with no Dask at all: the
+    same points run one after the other by one plain process, then by two at once (each
+    all the points, from the same instant), `rounds` times, the best of each. `speedup`:
+    the points per second of the two (the sum of each one's rate) against the one's. Two
+    virtual CPUs need not be two whole cores: the sweep's speed-up is read against this."""
+    import multiprocessing
+
+    from hil.sweep import plan
+
+    _, tasks, _ = plan(scenario, set=list(overrides), grid=list(grid))
+    ctx = multiprocessing.get_context("spawn")
+    best = {1: 0.0, 2: 0.0}
+    with ctx.Pool(2) as pool:
+        pool.map(_warm_point, [tasks[0]] * 2, chunksize=1)
+        for _ in range(rounds):
+            for n in (1, 2):
+                start_at = time.time() + 0.5  # [s] wall clock: the same instant for both
+                runs = pool.starmap(_serial_points, [(tasks, start_at)] * n, chunksize=1)
+                best[n] = max(best[n], sum(len(tasks) / s for s in runs))
+    return {"points": len(tasks), "rounds": rounds, "one_process_points_per_s": best[1],
+            "two_processes_points_per_s": best[2], "speedup": best[2] / best[1]}
+
+
+def _warm_point(task: dict) -> None:
+    from hil.sweep.point import warm_up
+
+    warm_up(task)
+
+
+def _serial_points(tasks: list, start_at: float) -> float:
+    """[s] to run `tasks` one after the other from wall-clock time `start_at` (a pool's worker)."""
+    from hil.sweep.point import run_point
+
+    time.sleep(max(0.0, start_at - time.time()))
+    t0 = time.perf_counter()
+    for task in tasks:
+        run_point(task)
+    return time.perf_counter() - t0
 
 
 # ---------------------------------------------------------------------------------------
@@ -592,6 +634,11 @@ def format_sweep(w: dict) -> list[str]:
                      for label in ("cluster", "one_worker"))
     lines.append(f"  speed-up {w['speedup']:.2f}x (best of {w.get('rounds', 1)} alternated rounds each; "
                  f"points/s of the rounds: {runs})")
+    c = w.get("ceiling")
+    if c:
+        lines.append(f"  the machine's ceiling: {c['speedup']:.2f}x (the points in two plain processes at once, "
+                     f"no Dask, {c['two_processes_points_per_s']:.2f} /s, against one, "
+                     f"{c['one_process_points_per_s']:.2f} /s; best of {c['rounds']})")
     return lines
 
 
@@ -782,7 +829,10 @@ def closing_note(res: dict) -> str:
                          f"on its worker and costs the sweep {1e3 * w['one_worker']['overhead_s']:.2f} ms "
                          f"more on one worker, {1e3 * w['cluster']['overhead_s']:.2f} ms a worker on "
                          f"{w['cluster']['workers']}: the scheduler and this process share the "
-                         "machine's cores with the workers.")
+                         "machine's cores with the workers"
+                         + (f"; two plain processes running the points side by side, no Dask, got "
+                            f"{w['ceiling']['speedup']:.2f}x one in the same minutes"
+                            if w.get("ceiling") else "") + ".")
         elif t.startswith("recording"):
             notes.append(f"{t}: {100 * c['value']:.0f} %: the frame log copies 36 bytes and the "
                          "signal rows ~30 float64 per tick.")

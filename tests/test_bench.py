@@ -236,6 +236,8 @@ def test_quick_bench_end_to_end_has_every_figure(capsys):
     sweep = out["sweep"]
     assert sweep["cluster"]["points"] == sweep["one_worker"]["points"] == 4
     assert sweep["cluster"]["outcomes"] == {"completed": 4} and sweep["speedup"] > 0
+    ceiling = sweep["ceiling"]  # two plain processes side by side: between one and two processes' worth
+    assert ceiling["points"] == 4 and 0.5 < ceiling["speedup"] < 2.5
     assert {c["target"] for c in out["checks"]} >= {
         "--realtime missed deadlines [fraction]", "hil run to first tick, warm [s]"}
     assert all(set(out["breakdown"][r]) >= set(bench.BREAKDOWN_STAGES) for r in ("plant", "firmware"))
@@ -245,7 +247,9 @@ def test_the_sweep_row_is_checked_printed_and_explained():
     row = {"workers": 2, "points": 40, "points_per_s": 50.0, "points_s": 0.8, "startup_s": 2.0,
            "point_run_s": 0.02, "point_loop_s": 0.01, "overhead_s": 0.002, "overhead": 0.1, "outcomes": {"completed": 40}}
     res = {"sweep": {"scenario": "srm-loria", "cluster": row,
-                     "one_worker": dict(row, workers=1, points_per_s=30.0), "speedup": 50.0 / 30.0},
+                     "one_worker": dict(row, workers=1, points_per_s=30.0), "speedup": 50.0 / 30.0,
+                     "ceiling": {"points": 40, "rounds": 2, "one_process_points_per_s": 40.0,
+                                 "two_processes_points_per_s": 64.0, "speedup": 1.6}},
            "targets_batch": {f"{n}/{m}": {"realtime_factor": 1e3} for n in bench.TARGET_SCENARIOS
                              for m in bench.MODELS},
            "bus": {}, "realtime": {"missed_fraction": 0.0},
@@ -256,10 +260,12 @@ def test_the_sweep_row_is_checked_printed_and_explained():
     res["checks"] = list(verdict.values())
     note = bench.closing_note(res)
     assert "a point runs 20.0 ms on its worker and costs the sweep 2.00 ms more on one worker" in note
+    assert "two plain processes running the points side by side, no Dask, got 1.60x one" in note
     # `hil bench --only sweep`: the row and its two targets alone
     only = {"quick": False, "only": "sweep", "machine": {"cpus": 2, "python": "3.x"}, "bench_wall_s": 30.0,
             "sweep": res["sweep"], "checks": bench.sweep_checks(res["sweep"])}
     table = bench.format_table(only)
     assert "2 workers    50.00 /s   run   20.0 ms (loop  10.0)  overhead   2.00 ms (10.0 %)" in table
     assert "speed-up 1.67x" in table and table.count("MISSED") == 2
+    assert "the machine's ceiling: 1.60x (the points in two plain processes at once, no Dask, 64.00 /s" in table
     assert [c["met"] for c in bench.sweep_checks(dict(res["sweep"], speedup=1.9))] == [True, False]
