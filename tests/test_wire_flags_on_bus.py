@@ -67,3 +67,36 @@ def test_listeners_receive_each_frame_with_the_dbc_flags(tmp_path, monkeypatch, 
     for msg in fd.messages:
         name, length, is_fd, brs = frames.FRAMES[msg.arbitration_id]
         assert (msg.is_fd, msg.bitrate_switch, len(msg.data)) == (is_fd, brs, length), name
+
+
+def test_a_listener_hears_every_frame_of_a_fast_lock_step_run_in_order(tmp_path, monkeypatch):
+    """The lock-step does not outrun a python-can program on its channel: a listener that
+    joins before the run receives every frame trace.log holds, each sender's in its order."""
+    monkeypatch.setenv("HIL_CAN_DIR", str(tmp_path / "can"))
+    listener = Listener(fd=True)
+    try:
+        cmd = [sys.executable, "-m", "hil", "run", "srm-loria", "--bus", f"local:{CHANNEL}",
+               "--set", "scenario.duration=0.5", "--no-plot", "--no-progress",
+               "--out", str(tmp_path / "out")]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+    finally:
+        listener.close()
+
+    def by_sender(messages):
+        out: dict[int, list[bytes]] = {}
+        for m in messages:
+            out.setdefault(m.arbitration_id, []).append(bytes(m.data))
+        return out
+
+    recorded = by_sender(can.LogReader(tmp_path / "out" / "trace.log"))
+    # 5,000 ticks: a PlantSample and a GateCommand each, 500 DriveCommands and DriveStatus
+    assert {can_id: len(sent) for can_id, sent in recorded.items()} == {
+        frames.PLANT_SAMPLE_ID: 5000, frames.GATE_COMMAND_ID: 5000,
+        frames.DRIVE_COMMAND_ID: 500, frames.DRIVE_STATUS_ID: 500}
+    heard = by_sender(listener.messages)
+    for can_id, sent in recorded.items():
+        got = heard.get(can_id, [])
+        first_off = next((i for i, (a, b) in enumerate(zip(got, sent)) if a != b), min(len(got), len(sent)))
+        assert got == sent, (f"{frames.FRAMES[can_id][0]}: heard {len(got)} of {len(sent)}, "
+                             f"the same up to frame {first_off}")
