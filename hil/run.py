@@ -44,7 +44,8 @@ from hil.wire.trace import TraceWriter
 from hil.wire.trace import warm_up as trace_warm_up
 
 PARTS = ".parts"  # the nodes' own recordings inside the output directory
-READY_TIMEOUT = 120.0  # [s] a node's start-up, numba compilation included (cold cache)
+READY_TIMEOUT = 600.0  # [s] a node's start-up, numba compilation included: on a cold cache and a
+# loaded 2-core machine a node compiled for more than 120 s
 
 
 @dataclass
