@@ -132,9 +132,10 @@ def test_the_command_runs_a_sweep_over_the_bus(tmp_path):
     (["--samples", "3"], "hil sweep: --samples: needs at least one --sample section.key=DIST"),
 ])
 def test_bad_options_exit_2_with_one_line(tmp_path, args, message):
-    proc = hil_sweep("srm-loria", *args, "--out", str(tmp_path))
+    proc = hil_sweep("srm-loria", *args, "--out", str(tmp_path / "out"))
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith(message) and len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()  # a refused sweep leaves nothing behind
 
 
 def test_a_diverged_run_is_its_own_outcome_with_the_first_bad_signal():

@@ -89,10 +89,10 @@ def sweep(scenario, *, set=None, faults=(), grid=(), sample=(), samples=0, seed=
     if address and workers:
         raise ScenarioError("--workers: sizes the local cluster; an existing scheduler has its own workers")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     base, tasks, columns = plan(scenario, set=set, faults=faults, grid=grid, sample=sample,
                                 samples=samples, seed=seed, points=points, bus=bus,
                                 keep_runs_in=out / RUNS if keep_runs else None)
+    out.mkdir(parents=True, exist_ok=True)  # once the points are good: a refused sweep leaves nothing
     engine = Engine(serial=serial, workers=workers, scheduler=address)
     outcome = execute(tasks, columns, out, engine, rerun=rerun, progress=progress, say=say)
     by_outcome = {}
