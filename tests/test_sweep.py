@@ -48,7 +48,7 @@ def test_failing_points_are_rows_and_a_rerun_skips_the_done_ones(tmp_path, count
         assert refused["outcome"] == "error" and "motor.l1" in refused["error"] and "l0" in refused["error"]
         assert refused.get("error_rms") is None
     report = json.loads((tmp_path / "report.json").read_text())
-    assert report["totals"] == {"points": 4, "done": 4, "ran": 4, "skipped": 0, "interrupted": False,
+    assert report["totals"] == {"points": 4, "done": 4, "ran": 4, "skipped": 0, "interrupted": False, "stopped_by": None,
                                 "outcomes": {"completed": 1, "tripped": 1, "error": 2}}
     assert [f["point"] for f in report["failures"]] == [1, 2, 3]
     assert report["settings"]["parameters"] == ["motor.l1", "firmware.trip_current"]
@@ -178,3 +178,31 @@ def test_a_load_step_runs_row_has_its_figures_and_a_stiffer_loop_dips_less(tmp_p
     assert 1.0 < stiff["load_step.dip"] < 0.8 * soft["load_step.dip"] < 10.0  # [rad/s]
     for row in (soft, stiff):  # back within 1 rad/s in well under 0.1 s, no offset before
         assert 0 < row["load_step.recovery"] < 0.1 and row["load_step.no_load_rms"] < 0.05
+
+
+def test_a_stop_signal_during_a_bus_point_stops_the_sweep_and_the_point_is_not_done(tmp_path):
+    """SIGTERM to `hil sweep --bus local` while a point's nodes run: the run stops, the
+    sweep stops with it (143), and the stopped point is no row: a rerun runs it."""
+    import os
+    import signal
+    import time
+
+    can_dir = tmp_path / "can"
+    env = dict(os.environ, HIL_CAN_DIR=str(can_dir))
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "sweep", "srm-loria", "--set", "scenario.duration=5",
+                             "--grid", "motor.r=5,5.5,6", "--bus", "local", "--serial", "--no-plot",
+                             "--no-progress", "--out", str(tmp_path / "out")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 240
+        while not any(can_dir.rglob("*.sock")) and time.monotonic() < deadline:  # the nodes are up
+            time.sleep(0.1)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "hil sweep: stopped by SIGTERM after 0 points; the table keeps them"
+    assert read_table(tmp_path / "out") == []
+    assert json.loads((tmp_path / "out" / "report.json").read_text())["totals"]["stopped_by"] == "SIGTERM"

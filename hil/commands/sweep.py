@@ -1,10 +1,12 @@
 """`hil sweep`: one scenario over a grid, random samples or a table of points, on Dask."""
 from __future__ import annotations
 
+import signal
 import sys
 import time
 
 from hil.commands import checked_bus, scenario_args
+from hil.stop_signals import Stopped
 
 
 def add_parser(sub) -> None:
@@ -66,6 +68,7 @@ def handle(args) -> int:
         checked_bus(args.bus)  # before any point runs (each would fail on it)
     out = Path(args.out or Path("out") / f"sweep-{Path(args.scenario).stem}")
     progress = progress_bar(not args.no_progress and sys.stderr.isatty())
+    # a stop signal (hil.cli: Ctrl-C, SIGTERM, SIGHUP) ends it with the table of what finished
     result = sweep(args.scenario, set=args.overrides, faults=args.fault, grid=args.grid,
                    sample=args.sample, samples=args.samples, seed=args.seed, points=args.points,
                    bus=args.bus, out=out, workers=args.workers, scheduler=args.scheduler,
@@ -85,7 +88,8 @@ def handle(args) -> int:
     plot = "" if args.no_plot else " summary.png"
     print(f"  outputs in {out}/: sweep.parquet sweep.csv report.json{plot}")
     if totals["interrupted"]:
-        print(f"hil sweep: interrupted (Ctrl-C) after {totals['ran']} points; the table keeps them",
+        stopped = Stopped(getattr(signal, totals["stopped_by"] or "SIGINT"))
+        print(f"hil sweep: {stopped.reason} after {totals['ran']} points; the table keeps them",
               file=sys.stderr)
-        return 1
+        return stopped.exit_code
     return 0

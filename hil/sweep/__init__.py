@@ -109,6 +109,7 @@ def sweep(scenario, *, set=None, faults=(), grid=(), sample=(), samples=0, seed=
         "engine": outcome.engine,
         "totals": {"points": len(tasks), "done": len(outcome.rows), "ran": outcome.ran,
                    "skipped": outcome.skipped, "interrupted": outcome.interrupted,
+                   "stopped_by": outcome.stopped_by,
                    "outcomes": by_outcome},
         "failures": [{"point": r["point"], **{c: r.get(c) for c in columns},
                       "outcome": r["outcome"], "error": r.get("error")}

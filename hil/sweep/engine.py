@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Callable
 
 from hil.errors import HilError, ScenarioError
+from hil.stop_signals import as_stopped
 from hil.sweep.point import LOST, run_point, run_points, warm_up
 from hil.sweep.table import read_table, write_table
 
@@ -59,6 +60,7 @@ class Outcome:
     ran: int  # points run now
     skipped: int  # points found done in the table
     interrupted: bool = False
+    stopped_by: str | None = None  # the stop signal that interrupted it (SIGINT: Ctrl-C)
     startup_s: float = 0.0  # [s] cluster start and warm-up
     points_s: float = 0.0  # [s] from the first point sent to the last row in
     table_s: float = 0.0  # [s] the last write of the table, after the last row
@@ -117,8 +119,9 @@ def execute(tasks: list[dict], params: list[str], out: Path, engine: Engine, *, 
                 add([run_point(task)])
         elif todo:
             _on_dask(todo, engine, outcome, add, started)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM / SIGHUP under hil.stop_signals
         outcome.interrupted = True
+        outcome.stopped_by = as_stopped(exc).name
     finally:
         outcome.points_s = state.get("t_last", state["t_points"]) - state["t_points"]
         outcome.ran = len(rows) - skipped

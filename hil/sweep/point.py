@@ -57,6 +57,7 @@ def run_point(task: dict) -> dict:
     from hil.errors import HilError
     from hil.faults import fault_override
     from hil.scenario import load_scenario
+    from hil.stop_signals import Stopped
 
     t0 = time.perf_counter()
     row = {"point": task["index"], "key": task["key"], **task["params"],
@@ -72,6 +73,11 @@ def run_point(task: dict) -> dict:
         result, report = execute(scenario, keep or scratch, in_process=task["bus"] is None,
                                  bus=task["bus"] or "auto", say=lambda line: None,
                                  plot=keep is not None, record_frames=keep is not None)
+        failure = report["run"].get("failure") or {}
+        if failure.get("node") is None and failure.get("signal"):
+            # a stop signal (Ctrl-C) stopped a bus point's run: it stops the sweep, the
+            # point is not done
+            raise Stopped(failure["exit_code"] - 128)
         row.update(row_of(result, report))
         del result, report  # freeing the run's arrays is the point's own time, not the sweep's
     except HilError as exc:
