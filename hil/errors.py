@@ -40,3 +40,24 @@ class BusError(HilError):
 
 class NodeError(HilError):
     """A node (plant, firmware, host) died or stopped answering during a run: exit 1."""
+
+
+class OutDirError(HilError):
+    """An output directory that cannot be used: it cannot be made or written, or another
+    run holds it (hil.out_dir). Refused before anything starts: exit 2."""
+
+    exit_code = 2
+
+
+class WriteError(HilError):
+    """A file of a run could not be written (a full disk, a file-size limit, an I/O
+    error): `str(err)` names the file and the system's reason. The run ends with what it
+    recorded up to the failure: exit 1."""
+
+    def __init__(self, path, reason: str | None = None):
+        self.path, self.reason = str(path), reason
+        super().__init__(str(path) if reason is None else f"{path}: {reason}")
+
+    @classmethod
+    def of(cls, exc: OSError, path) -> "WriteError":
+        return exc if isinstance(exc, WriteError) else cls(path, exc.strerror or str(exc))

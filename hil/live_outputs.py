@@ -13,6 +13,11 @@ host, every PUMP_PERIOD:
 - the signals of signals.npz, one file per column in PARTS/signals/, one row per tick
   both nodes have recorded, or one every `every` ticks (`hil run --record-every N`).
 
+A file that cannot be written (a full disk, a file-size limit) does not end the thread:
+the failure is kept (`error`, a WriteError naming the file, for the host to end the run
+with) and the other outputs go on as far as they can (hil.wire.trace.FrameRecorder drops
+the failed trace file; a failed column cuts every column back to the rows all have).
+
 So the host's memory stays flat with the run's length (it holds a window of frames and
 rows, never the run), and what is left when the run ends is the last pass's worth:
 `finish()` merges and writes the rest and returns a `ColumnStore` of the signals (read
@@ -22,7 +27,7 @@ from the column files in chunks: signals.npz is streamed into place from them,
 from __future__ import annotations
 
 import json
-import shutil
+import os
 import threading
 import zipfile
 from collections.abc import Mapping
@@ -31,6 +36,7 @@ from pathlib import Path
 import numpy as np
 from numpy.lib import format as npy_format
 
+from hil.errors import WriteError
 from hil.nodes.recorder import TraceMerger
 from hil.nodes.sink import Tail
 
@@ -96,6 +102,7 @@ class LiveSignals:
         self.files: list | None = None
         self.ticks = 0  # ticks both nodes have recorded, taken
         self.rows = 0   # rows written to the columns
+        self.failed: WriteError | None = None  # a column could not be written: no more rows
 
     def _open(self) -> bool:
         if self.names is None:
@@ -106,7 +113,7 @@ class LiveSignals:
         return True
 
     def pump(self, final: bool = False) -> None:
-        if not self._open():
+        if self.failed is not None or not self._open():
             return
         while True:
             ended = self.plant.read() & self.fw.read()
@@ -120,7 +127,26 @@ class LiveSignals:
             if not final or ended or n == 0:
                 break
         for f in self.files:
-            f.flush()
+            self._guarded(f.flush, f.name)
+
+    def _guarded(self, write, path) -> bool:
+        """Run a write of the columns; after an OSError every column is cut back to the
+        rows they all hold, the files closed, and the WriteError raised (once)."""
+        try:
+            write()
+            return True
+        except OSError as exc:
+            self.failed = WriteError.of(exc, path)
+        for f in self.files:
+            try:
+                f.close()
+            except OSError:
+                pass
+            try:
+                os.truncate(f.name, 8 * self.rows)
+            except OSError:
+                pass
+        raise self.failed
 
     def _write(self, plant_rows: np.ndarray, probe_rows: np.ndarray) -> None:
         n = len(plant_rows)
@@ -134,13 +160,13 @@ class LiveSignals:
         columns += [plant_rows[keep, i] for i in range(plant_rows.shape[1])]
         columns += [probe_rows[keep, i] for i in range(probe_rows.shape[1])]
         for f, values in zip(self.files, columns):
-            f.write(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+            self._guarded(lambda: f.write(np.ascontiguousarray(values, dtype=np.float64).tobytes()), f.name)
         self.rows += len(ticks)
 
     def store(self) -> "ColumnStore":
-        if self.files is not None:
+        if self.files is not None and self.failed is None:
             for f in self.files:
-                f.close()
+                self._guarded(f.close, f.name)
         return ColumnStore(self.dir, self.names or [], self.rows)
 
 
@@ -217,7 +243,13 @@ class ColumnStore(Mapping):
                         dst, {"descr": npy_format.dtype_to_descr(np.dtype(np.float64)),
                               "fortran_order": False, "shape": (self.n,)})
                     with open(self.dir / f"{i}.f64", "rb") as src:
-                        shutil.copyfileobj(src, dst, 1 << 20)
+                        left = 8 * self.n  # the rows every column holds
+                        while left:
+                            chunk = src.read(min(left, 1 << 20))
+                            if not chunk:
+                                break
+                            dst.write(chunk)
+                            left -= len(chunk)
 
 
 class LiveOutputs:
@@ -227,7 +259,7 @@ class LiveOutputs:
         self.trace = TraceMerger(parts, trace)
         self.signals = LiveSignals(parts, scenario, host, every)
         self.before_pass = before_pass  # called first in each pass (the host's own log)
-        self.error: BaseException | None = None
+        self.error: BaseException | None = None  # the first failure (a WriteError: a file)
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._thread = None
@@ -238,14 +270,23 @@ class LiveOutputs:
 
     def _pass(self, final: bool) -> None:
         with self._lock:
-            self.trace.pump(final)
-            self.signals.pump(final)
+            for pump in (self.trace.pump, self.signals.pump):
+                for _ in range(8):  # a failed file raises once: the pass goes on with the others
+                    try:
+                        pump(final)
+                        break
+                    except WriteError as exc:
+                        self.failed(exc)
 
     def _run(self) -> None:
         try:
             while not self._stop.wait(PUMP_PERIOD):
                 self._pass(False)
         except BaseException as exc:  # reported by finish(); the final pass tries again
+            self.error = exc
+
+    def failed(self, exc: WriteError) -> None:
+        if self.error is None:
             self.error = exc
 
     def finish(self) -> "ColumnStore":
@@ -256,4 +297,8 @@ class LiveOutputs:
             self._thread.join()
         self._pass(True)
         self.trace.close()
-        return self.signals.store()
+        try:
+            return self.signals.store()
+        except WriteError as exc:
+            self.failed(exc)
+            return self.signals.store()

@@ -239,12 +239,33 @@ def _clean(value):
 
 
 def write_outputs(result, out_dir, facts: dict | None = None, plot: bool = True) -> dict:
-    """report.json, signals.npz and summary.png of `result` in out_dir; returns the report."""
+    """report.json, signals.npz and summary.png of `result` in out_dir; returns the report.
+
+    A file that cannot be written (a full disk) is removed (a torn archive or image is
+    of no use, and its room goes to the others), and the run counts as failed, if
+    nothing failed before, with that file's error: report.json says so. A report.json
+    that cannot be written raises its WriteError."""
+    from hil.errors import WriteError
+    from hil.out_dir import write_failure, written
+
     out = Path(out_dir)
-    if hasattr(result.signals, "write_npz"):  # a bus run's columns, streamed into place
-        result.signals.write_npz(out / "signals.npz")
-    else:
-        np.savez(out / "signals.npz", **result.signals)
+    facts = facts if facts is not None else {}
+
+    def failed(exc: WriteError, path: Path) -> None:
+        path.unlink(missing_ok=True)
+        if not result.error:
+            result.error = str(exc)
+            facts.setdefault("run", {})["failure"] = write_failure(exc)
+
+    npz = out / "signals.npz"
+    try:
+        with written(npz):
+            if hasattr(result.signals, "write_npz"):  # a bus run's columns, streamed into place
+                result.signals.write_npz(npz)
+            else:
+                np.savez(npz, **result.signals)
+    except WriteError as exc:
+        failed(exc, npz)
     run_frames = None
     trace = out / "trace.log"
     if result.frames is None and trace.exists() and result.scenario.section("timing").get("target"):
@@ -252,8 +273,18 @@ def write_outputs(result, out_dir, facts: dict | None = None, plot: bool = True)
 
         run_frames = [(m.arbitration_id, bytes(m.data)) for m in read_trace(trace)]
     report = build_report(result, facts, run_frames)
-    (out / "report.json").write_text(json.dumps(_clean(report), indent=2) + "\n")
     if plot:
         from hil.plots import summary_plot
-        summary_plot(result, report, out / "summary.png")
+
+        png = out / "summary.png"
+        try:
+            with written(png):
+                summary_plot(result, report, png)
+        except WriteError as exc:
+            completed = not result.error
+            failed(exc, png)
+            if completed:  # the report says why the run failed
+                report = build_report(result, facts, run_frames)
+    with written(out / "report.json"):
+        (out / "report.json").write_text(json.dumps(_clean(report), indent=2) + "\n")
     return report

@@ -32,13 +32,14 @@ from pathlib import Path
 import numpy as np
 
 from hil.bus.transport import open_bus, release_bus_spec, resolve_bus_spec
-from hil.errors import NodeError
+from hil.errors import NodeError, WriteError
 from hil.faults import FaultPlan
 from hil.live_outputs import LiveOutputs
 from hil.nodes.bus_nodes import SentFrames
 from hil.nodes.host import HostSide
 from hil.nodes.recorder import host_filters, host_loop, pace_for
 from hil.nodes.result import RunResult
+from hil.out_dir import write_failure
 from hil.stop_signals import PARENT_ENV, as_stopped, signal_name
 from hil.wire.trace import TraceWriter
 from hil.wire.trace import warm_up as trace_warm_up
@@ -84,6 +85,8 @@ class _Node:
                 return None
             if not hasattr(self, "_failure"):
                 line = self._stderr_line()
+                own = f"hil {self.name}: "  # the node's own one-line error (hil.cli)
+                line = line[len(own):] if line.startswith(own) else line
                 sig = signal_name(-rc) if rc < 0 else None
                 if sig:
                     how = f"killed by {sig}"
@@ -244,6 +247,8 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
         def watch():
             nonlocal failure
             own.flush()  # the host's own frames, for the trace written as the run goes
+            if isinstance(live.error, WriteError):  # an output cannot be written: the run ends
+                raise live.error
             for node in nodes:
                 died = node.failure()
                 if died:
@@ -270,6 +275,9 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
         error = stopped.reason
         failure = {"node": None, "how": stopped.reason, "signal": stopped.name,
                    "exit_code": stopped.exit_code, "error": None}
+    except WriteError as exc:  # a full disk, a file-size limit: the file and the reason
+        error = str(exc)
+        failure = write_failure(exc)
     except NodeError as exc:
         error = str(exc)
         if failure is None:  # a silence, a node that did not end: no node died
@@ -287,9 +295,20 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
         finally:  # the outputs of whatever ran, even after a failure or a stop signal
             if wall is None:
                 wall = time.perf_counter() - wall0
-            own.close()
+            try:
+                own.close()
+            except WriteError as exc:
+                live.failed(exc)
             signals = live.finish()
-            trace.close()
+            try:
+                trace.close()
+            except WriteError as exc:
+                live.failed(exc)
+    if isinstance(live.error, WriteError) and error is None:  # it came with the last pass
+        error, failure = str(live.error), write_failure(live.error)
+    if error is not None:  # a failed run (a full disk?): the files merged, their room back
+        for name in ("host.frames", "plant.frames", "firmware.frames", "plant.f64", "firmware.f64"):
+            (parts / name).unlink(missing_ok=True)
     facts_end = {"finish_s": time.perf_counter() - finish0}
     if stats is not None:
         stats.frames = dict(live.trace.counts)
@@ -367,7 +386,11 @@ def collect(scenario, parts: Path, signals, live, error, wall, spec, stats, real
 
     firmware = firmware_for(scenario.section("firmware")["name"])
     timing_path = parts / "firmware.timing.npy"
-    timing = np.load(timing_path) if timing_path.exists() else np.zeros((len(firmware.isrs), 0), np.int64)
+    timing, recorded = np.zeros((len(firmware.isrs), 0), np.int64), False
+    try:
+        timing, recorded = np.load(timing_path), True
+    except (OSError, ValueError, EOFError):  # not written, or not whole (a full disk)
+        pass
     node_stats = {}
     for role in ("plant", "firmware"):
         p = parts / f"{role}.stats.json"
@@ -394,11 +417,13 @@ def collect(scenario, parts: Path, signals, live, error, wall, spec, stats, real
     coverage = {
         "trace": {"frames": sum(live.trace.counts.values()),
                   "last_tick": live.trace.last_tick if live.trace.last_tick >= 0 else None},
+        # the trace files cut short by a failed write (a full disk): their file and error
+        "unwritten": [str(e) for e in getattr(live.trace.trace, "failures", [])],
         "signals": {"rows": signals.n, "record_every": every, "ticks": covered,
                     "last_tick": (signals.n - 1) * every if signals.n else None},
         # the ISR timing record and the counters are the nodes' own, up to their last tick
         "isr_timing": {"ticks": node_stats.get("firmware", {}).get("ticks"),
-                       "recorded": timing_path.exists()},
+                       "recorded": recorded},
         "counters": {role: node_stats[role].get("ticks") if role in node_stats else None
                      for role in ("plant", "firmware")},
     }

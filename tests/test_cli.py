@@ -52,7 +52,7 @@ def cases(trace_dir: Path, tmp: Path):
         out.append(([role, "srm-loria", "--bus", "local:"], "--bus: local: needs a name"))
         out.append(([role, "srm-loria", "--bus", "local:x", "--ticks", "-5"], "argument --ticks: must be >= 0"))
         out.append(([role, "srm-loria", "--bus", "local:x", "--timeout", "0"], "argument --timeout: must be"))
-        out.append(([role, "srm-loria", "--bus", "local:x", "--parts", a_file], "--parts: cannot make the directory"))
+        out.append(([role, "srm-loria", "--bus", "local:x", "--parts", a_file], f"--parts {a_file}: is a file"))
         out.append(([role, "srm-loria"], "the following arguments are required: --bus"))
         if not has_socketcan():
             out.append(([role, "srm-loria", "--bus", "socketcan:vcan0"], "no AF_CAN in this kernel"))
@@ -68,7 +68,7 @@ def cases(trace_dir: Path, tmp: Path):
         (["run", "--timeout", "-1"], "argument --timeout: must be a finite number of seconds > 0"),
         (["run", "--timeout", "nan"], "argument --timeout: must be a finite number of seconds > 0"),
         (["run", "--timeout", "x"], "argument --timeout: not a number of seconds"),
-        (["run", "--in-process", *short, "--out", a_file], "--out: cannot make the directory"),
+        (["run", "--in-process", *short, "--out", a_file], f"--out {a_file}: is a file"),
         (["run", "--in-process", "--bus", "local:x", *short], "--in-process runs without a bus"),
         (["run", "--in-process", "--realtime", *short], "it does not go with --bus or --realtime"),
         (["run", "--trace-format", "trc", *short], "--trace-format: trace format 'trc': PEAK TRC cannot carry"),

@@ -63,19 +63,12 @@ def count(text: str) -> int:
 
 
 def output_dir(path, option: str = "--out"):
-    """`path` made a directory (parents too); a ScenarioError naming `option` when it
-    cannot be (a file of that name, no permission)."""
-    from pathlib import Path
+    """`path` made a directory (parents too) and shown writable (hil.out_dir.check); an
+    OutDirError naming `option` when it cannot be (a file of that name, a read-only file
+    system, no permission, a full disk)."""
+    from hil.out_dir import check
 
-    from hil.errors import ScenarioError
-
-    path = Path(path)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ScenarioError(f"{option}: cannot make the directory {path}: "
-                            f"{exc.strerror or exc}") from None
-    return path
+    return check(path, option)
 
 
 def writable_file(path, option: str = "--out"):

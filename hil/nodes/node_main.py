@@ -24,6 +24,7 @@ import numpy as np
 from hil.bus.transport import open_bus
 from hil.drives import firmware_for
 from hil.environment import rt_priority_setting
+from hil.errors import WriteError
 from hil.faults import FaultPlan
 from hil.nodes.bus_nodes import NodeStats, SentFrames, firmware_loop, plant_loop
 from hil.nodes.compiled_steps import FirmwareStep, PlantStep
@@ -31,6 +32,7 @@ from hil.nodes.firmware_side import FirmwareSide
 from hil.nodes.plant_side import PlantSide
 from hil.nodes.profile import StageProfile
 from hil.nodes.sink import RowSink
+from hil.out_dir import written
 from hil.overrun import OverrunPolicy
 from hil.stop_signals import Stopped
 from hil.wire import frames
@@ -128,8 +130,7 @@ def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = F
                        start_on_command=start_on_command, stop=stop, sent=sent,
                        profile=stages, stats=stats)
     finally:
-        sink.close()
-        sent.close()
+        unwritten = _close(sink, sent)
         bus.shutdown()
         _write_profile(parts, "plant", stages)
         facts = {"gate_crc_errors": side.bad_gate_crc, "stale_gates": side.stale_gates,
@@ -137,6 +138,8 @@ def plant_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool = F
         if scheduling:
             facts["scheduling"] = scheduling
         _write_stats(parts, "plant", facts, stats, process=ready_line)
+        if unwritten is not None:
+            raise unwritten
     return facts
 
 
@@ -164,17 +167,31 @@ def firmware_node(scenario, bus_spec: str, parts, ticks: int, *, realtime: bool 
                           stop=stop, after_tick=policy, sent=sent, profile=stages,
                           tick_period=scenario.tick, stats=stats)
     finally:
-        sink.close()
-        sent.close()
+        unwritten = _close(sink, sent)
         bus.shutdown()
-        np.save(parts / "firmware.timing.npy", side.timing)
+        with written(parts / "firmware.timing.npy"):
+            np.save(parts / "firmware.timing.npy", side.timing)
         _write_profile(parts, "firmware", stages)
         facts = {"overrun_policy": policy.as_dict()} if policy else {}
         if scheduling:
             facts["scheduling"] = scheduling
         facts.update(side.protection_counters())
         _write_stats(parts, "firmware", facts, stats, process=ready_line)
+        if unwritten is not None:
+            raise unwritten
     return {}
+
+
+def _close(*streams):
+    """Close each of a node's streams (hil.nodes.sink.Streamed); the WriteError of the
+    first whose last write failed, or None (the node's other records are left first)."""
+    failure = None
+    for stream in streams:
+        try:
+            stream.close()
+        except WriteError as exc:
+            failure = failure or exc
+    return failure
 
 
 def _write_profile(parts: Path, role: str, stages) -> None:
@@ -215,5 +232,6 @@ def _write_stats(parts: Path, role: str, facts: dict, stats, process: bool) -> N
         data["ended_by"] = " ".join(f"{type(exc).__name__}: {exc}".split())
     path = parts / f"{role}.stats.json"
     aside = parts / f".{role}.stats.json.tmp"
-    aside.write_text(json.dumps(data))
+    with written(aside):
+        aside.write_text(json.dumps(data))
     os.replace(aside, path)

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from hil import resident
+from hil.errors import WriteError
 
 
 class Streamed:
@@ -26,20 +27,35 @@ class Streamed:
 
     _file = None
     filled = 0
+    failed = None  # the WriteError of a write that failed: nothing more is written
 
     def _take(self, n: int) -> bytes:
         raise NotImplementedError
 
     def flush(self) -> None:
-        if self.filled:
-            self._file.write(self._take(self.filled))
-            self.filled = 0
-        self._file.flush()
+        """Write the waiting records. A failed write (a full disk) raises a WriteError
+        naming the file, once; the file then stays as it was (whole records are read
+        from it, hil.nodes.sink.Tail) and later records are dropped."""
+        data = self._take(self.filled) if self.filled else b""
+        self.filled = 0
+        if self.failed is not None:
+            return
+        try:
+            self._file.write(data)
+            self._file.flush()
+        except OSError as exc:
+            self.failed = WriteError.of(exc, self._file.name)
+            raise self.failed from None
 
     def close(self) -> None:
         if not self._file.closed:
-            self.flush()
-            self._file.close()
+            try:
+                self.flush()
+            finally:
+                try:
+                    self._file.close()
+                except OSError:  # a failed write's bytes, still in the buffer
+                    pass
 
 
 class RowSink(Streamed):

@@ -23,6 +23,7 @@ times written so far).
 `convert_trace(src, dst)` converts between them, refusing a format that cannot carry
 the frames (CAN FD into .trc or .csv) before writing anything.
 """
+import os
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -31,6 +32,7 @@ import numpy as np
 from can.io.blf import FILE_HEADER_SIZE, FILE_HEADER_STRUCT, BLFWriter
 from numba import njit
 
+from hil.errors import WriteError
 from hil.wire import trace_formats
 from hil.wire.frames import FRAMES
 
@@ -261,6 +263,12 @@ class FrameRecorder:
     BLF header's start time and its objects' origin [ns] (default: the first frame's
     time; frames before it are refused). A CAN FD frame for a format that cannot carry
     it is refused with one line naming the file.
+
+    A file that cannot be written (a full disk, a file-size limit) is dropped at its
+    first failed write, left as far as it was written (the log cut after its last whole
+    line, the BLF at its last complete container and header), and the others go on: the
+    call that met the failure raises it once, a WriteError naming the file, after it has
+    done its work on the other files; `failures` lists them.
     """
 
     def __init__(self, paths, *, channel: str = "vcan0", capacity: int = 2048,
@@ -287,6 +295,10 @@ class FrameRecorder:
         self._others = {}         # suffix -> path, written through python-can's writers
         self._writers = None      # their writers, opened at the first frame (header times)
         self._classic_only = []   # the paths whose format cannot carry CAN FD frames
+        self._log_path = self._blf_path = None
+        self._blf_good = 0        # [bytes] the BLF's size at its last complete flush
+        self.failures: list[WriteError] = []  # the files dropped, in order
+        self._unraised: list[WriteError] = []
         self.closed = False
         paths = [Path(p) for p in paths]
         suffixes = [trace_formats.suffix_of(p) for p in paths]
@@ -297,10 +309,13 @@ class FrameRecorder:
             trace_formats.require_writer(path)
         for path, suffix in zip(paths, suffixes):
             if suffix == ".log":
+                self._log_path = path
                 self._log = open(path, "wb")
                 self._text = np.zeros(self.capacity * (_MAX_LINE + len(channel)), np.uint8)
             elif suffix == ".blf":
+                self._blf_path = path
                 self._blf = _BulkBLFWriter(path, compression_level=compression_level)
+                self._blf_good = self._blf.file.tell()
                 self._objects = np.zeros(self.capacity * _BLF_FD_SIZE, np.uint8)
             else:
                 self._others[suffix] = path
@@ -390,7 +405,8 @@ class FrameRecorder:
             self._n = k + m
             at += m
             if self._n == self.capacity:
-                self.flush()
+                self._flush()
+        self._raise_failures()
 
     def _write_log(self) -> None:
         """The buffered frames not in the log yet, as lines, to the log file."""
@@ -398,8 +414,46 @@ class FrameRecorder:
         if self._log is not None and n > a:
             size = _format_log(self._t_ns[a:], self._ids[a:], self._flags[a:], self._lengths[a:],
                                self._data[a:], n - a, self._channel_bytes, self._text)
-            self._log.write(self._text[:size].tobytes())
+            self._guard(self._log_path, lambda: self._log.write(self._text[:size].tobytes()))
         self._logged = n
+
+    def _guard(self, path, write) -> None:
+        """One file's part of a write; an OSError drops that file (`_drop`)."""
+        try:
+            write()
+        except OSError as exc:
+            self._drop(path, exc)
+
+    def _drop(self, path, exc: OSError) -> None:
+        """Stop writing `path` after a failed write: close it, leave what it holds
+        readable, keep the failure to raise once the current call is done."""
+        error = WriteError.of(exc, path)
+        self.failures.append(error)
+        self._unraised.append(error)
+        if path == self._log_path and self._log is not None:
+            log, self._log = self._log, None
+            _close_quietly(log)
+            cut_torn_line(path)
+        elif path == self._blf_path and self._blf is not None:
+            blf, self._blf = self._blf, None
+            _close_quietly(blf.file)
+            try:  # back to its last complete container (and the header written with it)
+                os.truncate(path, self._blf_good)
+            except OSError:
+                pass
+        else:
+            for suffix, other in list(self._others.items()):
+                if other == path:
+                    del self._others[suffix]
+                    writer = (self._writers or {}).pop(suffix, None)
+                    if writer is not None:
+                        _close_quietly(getattr(writer, "file", None))
+
+    def _raise_failures(self) -> None:
+        if self._unraised:
+            error = self._unraised[0]
+            self._unraised.clear()
+            raise error
 
     def _format_error(self, t_ns: int, frame_id: int, is_fd: bool) -> str | None:
         """One line naming what a file being written cannot take of a frame, or None."""
@@ -412,23 +466,38 @@ class FrameRecorder:
 
     def _open_writers(self, first_ns: int) -> None:
         self._writers = {}
-        for suffix, path in self._others.items():
-            self._writers[suffix] = trace_formats.open_writer(path, self.channel, first_ns / 1e9)
+        for suffix, path in list(self._others.items()):
+            def open_it(suffix=suffix, path=path):
+                self._writers[suffix] = trace_formats.open_writer(path, self.channel, first_ns / 1e9)
+            self._guard(path, open_it)
 
     def _write_messages(self, n: int) -> None:
         """Frames [0, n) of the buffer through the python-can writers."""
         number = trace_formats.channel_number(self.channel)
+        messages = []
         for k in range(n):
             flags = int(self._flags[k])
-            msg = can.Message(timestamp=int(self._t_ns[k]) / 1e9, channel=number,
-                              arbitration_id=int(self._ids[k]), is_extended_id=bool(self._ids[k] > 0x7FF),
-                              is_fd=bool(flags & _FD), bitrate_switch=bool(flags & _BRS),
-                              data=self._data[k, :self._lengths[k]].tobytes())
-            for writer in self._writers.values():
-                writer.on_message_received(msg)
+            messages.append(can.Message(
+                timestamp=int(self._t_ns[k]) / 1e9, channel=number,
+                arbitration_id=int(self._ids[k]), is_extended_id=bool(self._ids[k] > 0x7FF),
+                is_fd=bool(flags & _FD), bitrate_switch=bool(flags & _BRS),
+                data=self._data[k, :self._lengths[k]].tobytes()))
+        for suffix, writer in list(self._writers.items()):
+            def write(writer=writer):
+                for msg in messages:
+                    writer.on_message_received(msg)
+            self._guard(self._others[suffix], write)
+
+    def _blf_checkpoint(self) -> None:
+        self._blf.flush_containers()
+        self._blf_good = self._blf.file.tell()
 
     def flush(self) -> None:
         """Format the buffered frames, write them and flush the files to the OS."""
+        self._flush()
+        self._raise_failures()
+
+    def _flush(self) -> None:
         n = self._n
         if n:
             if self._start_ns is None:  # the first frames' time, to the BLF header's ms
@@ -438,9 +507,10 @@ class FrameRecorder:
             if self._blf is not None:
                 size = _format_blf(*args, trace_formats.channel_number(self.channel) + 1,
                                    self._start_ns, self._objects)
-                self._blf.start_ns = self._start_ns
-                self._blf.stop_ns = max(int(self._t_ns[:n].max()), self._blf.stop_ns or 0)
-                self._blf.add_objects(self._objects[:size].tobytes(), n)
+                blf = self._blf
+                blf.start_ns = self._start_ns
+                blf.stop_ns = max(int(self._t_ns[:n].max()), blf.stop_ns or 0)
+                self._guard(self._blf_path, lambda: blf.add_objects(self._objects[:size].tobytes(), n))
             if self._others:
                 if self._writers is None:
                     self._open_writers(int(self._t_ns[0]))
@@ -448,12 +518,12 @@ class FrameRecorder:
             self.frames_written += n
             self._n = self._logged = 0
         if self._log is not None:
-            self._log.flush()
+            self._guard(self._log_path, self._log.flush)
         if self._blf is not None:
-            self._blf.flush_containers()
-        for writer in (self._writers or {}).values():
+            self._guard(self._blf_path, self._blf_checkpoint)
+        for suffix, writer in list((self._writers or {}).items()):
             if hasattr(writer, "file") and hasattr(writer.file, "flush") and not writer.file.closed:
-                writer.file.flush()
+                self._guard(self._others[suffix], writer.file.flush)
 
     def sync(self) -> None:
         """Hand every frame recorded so far to the OS in the log (whole lines), and the
@@ -466,26 +536,28 @@ class FrameRecorder:
             return
         self._write_log()
         if self._log is not None:
-            self._log.flush()
+            self._guard(self._log_path, self._log.flush)
         if self._blf is not None:
-            self._blf.file.flush()
+            self._guard(self._blf_path, self._blf.file.flush)
+        self._raise_failures()
 
     def close(self) -> None:
         """Flush and close the files (the BLF header gets its sizes and object count)."""
         if self.closed:
             return
         try:
-            self.flush()
+            self._flush()
         finally:
             self.closed = True
             if self._log is not None:
-                self._log.close()
+                self._guard(self._log_path, self._log.close)
             if self._blf is not None:
-                self._blf.stop()
+                self._guard(self._blf_path, self._blf.stop)
             if self._others and self._writers is None:  # no frame came: empty files
                 self._open_writers(self._start_ns or 0)
-            for writer in (self._writers or {}).values():
-                writer.stop()
+            for suffix, writer in list((self._writers or {}).items()):
+                self._guard(self._others[suffix], writer.stop)
+        self._raise_failures()
 
     def __enter__(self):
         return self
@@ -493,6 +565,15 @@ class FrameRecorder:
     def __exit__(self, exc_type, exc, tb):
         self.close()
         return False
+
+
+def _close_quietly(file) -> None:
+    """Close a file whose writes failed (what its buffer still holds may fail again)."""
+    if file is not None:
+        try:
+            file.close()
+        except OSError:
+            pass
 
 
 def warm_up() -> None:
