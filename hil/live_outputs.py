@@ -215,29 +215,32 @@ class Column:
 
 
 class ColumnStore(Mapping):
-    """The signals of a bus run as column files: name -> Column."""
+    """The signals of a bus run as column files: name -> Column. A name that two columns
+    share (the SynRM's i_d, i_q: the state at the tick's start, then the output at its
+    end) is its last column, as in the in-process runs' dict of signals."""
 
     def __init__(self, directory: Path, names, n: int):
         self.dir, self.names, self.n = Path(directory), list(names), int(n)
+        self._file = {name: i for i, name in enumerate(self.names)}  # the last column of a name
 
     def __getitem__(self, name) -> Column:
         try:
-            i = self.names.index(name)
-        except ValueError:
+            i = self._file[name]
+        except KeyError:
             raise KeyError(name) from None
         return Column(self.dir / f"{i}.f64", self.n)
 
     def __iter__(self):
-        return iter(self.names)
+        return iter(self._file)
 
     def __len__(self) -> int:
-        return len(self.names)
+        return len(self._file)
 
     def write_npz(self, path) -> None:
         """signals.npz (np.savez's layout: one .npy per column, stored) streamed from the
         column files, a chunk at a time."""
         with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
-            for i, name in enumerate(self.names):
+            for name, i in self._file.items():
                 with zf.open(f"{name}.npy", "w", force_zip64=True) as dst:
                     npy_format.write_array_header_1_0(
                         dst, {"descr": npy_format.dtype_to_descr(np.dtype(np.float64)),

@@ -52,6 +52,22 @@ def test_signals_npz_streamed_from_the_columns_is_what_np_savez_writes(tmp_path)
     assert np.load(tmp_path / "none.npz").files == []
 
 
+def test_a_name_two_columns_share_is_its_last_column_as_in_process(tmp_path, recwarn):
+    """The SynRM's rows hold i_d twice (the tick's start state, then its end output): the
+    bus run's signals, like the in-process runs' dict, keep the last, once."""
+    names = ["t", "i_d", "w_M", "i_d"]
+    for i, values in enumerate(([0.0, 1.0], [1.0, 2.0], [5.0, 6.0], [1.5, 2.5])):
+        np.asarray(values).tofile(tmp_path / f"{i}.f64")
+    store = ColumnStore(tmp_path, names, 2)
+    in_process = {name: np.asarray(v) for name, v in zip(names, ([0.0, 1.0], [1.0, 2.0], [5.0, 6.0], [1.5, 2.5]))}
+    assert list(store) == list(in_process) == ["t", "i_d", "w_M"] and len(store) == 3
+    assert np.array_equal(np.asarray(store["i_d"]), [1.5, 2.5])
+    store.write_npz(tmp_path / "signals.npz")
+    npz = np.load(tmp_path / "signals.npz")
+    assert npz.files == ["t", "i_d", "w_M"] and np.array_equal(npz["i_d"], [1.5, 2.5])
+    assert not [w for w in recwarn if "Duplicate name" in str(w.message)]
+
+
 def test_metrics_from_columns_in_chunks_equal_those_of_the_arrays(tmp_path, monkeypatch):
     monkeypatch.setattr("hil.report.METRICS_CHUNK", 97)
     n = 10_001
