@@ -166,8 +166,10 @@ def _on_dask(todo, engine: Engine, outcome: Outcome, add, started) -> None:
 
             n = engine.workers or os.cpu_count() or 1
             # every task goes to a worker at once (no queue at the scheduler): a worker
-            # starts its next point without waiting a round trip for it
-            with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
+            # starts its next point without waiting a round trip for it; and no sampling
+            # profiler in the workers (a thread that takes every task's stack every 10 ms)
+            with dask.config.set({"distributed.scheduler.worker-saturation": float("inf"),
+                                  "distributed.worker.profile.enabled": False}):
                 try:
                     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host=LOOPBACK,
                                            dashboard_address=None, worker_dashboard_address=None,
