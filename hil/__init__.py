@@ -16,6 +16,10 @@ from hil import numba_cache as _numba_cache
 
 _numba_cache.configure()
 
+from hil.python_can import import_can as _import_can  # noqa: E402
+
+_import_can()  # without asammdf (pandas, pyarrow) until an .mf4 needs it: hil.python_can
+
 from hil.api import Run, load_scenario, run, scenarios  # noqa: E402
 
 

@@ -357,13 +357,14 @@ def _wake_lateness(seconds: float, period_ns: int) -> dict:
             "wake_late_fraction": float(np.mean(late > SLEEP_MARGIN_NS + period_ns))}
 
 
-def bench_first_tick(cold: bool) -> dict:
-    """`hil run` to its first tick: warm (the caches as they are, after one warming run)
-    and cold (empty numba and hil caches: everything compiles)."""
+def bench_first_tick(cold: bool, repeats: int = 3) -> dict:
+    """`hil run` to its first tick: warm (the caches as they are, after one warming run;
+    the median of `repeats` runs) and cold (empty numba and hil caches: everything
+    compiles)."""
     args = ("srm-loria", ["scenario.duration=0.01"])
     warm_runs = []
     hil_run(*args)  # fill the caches
-    for _ in range(3):
+    for _ in range(repeats):
         warm_runs.append(hil_run(*args)["first_tick_s"])
     out = {"warm_s": statistics.median(warm_runs), "warm_runs": warm_runs, "cold_s": None}
     if cold:
@@ -555,7 +556,7 @@ def run_bench(*, quick: bool = False, cold: bool = True, say=lambda line: None) 
     res["realtime"] = bench_realtime(0.05 if quick else 10.0)
     res["jitter"] = bench_jitter(0.05 if quick else 10.0)  # a core: as long as the --realtime run
     say("start-up: first tick (warm" + (", cold" if cold else "") + ")")
-    res["first_tick"] = bench_first_tick(cold)
+    res["first_tick"] = bench_first_tick(cold, 1 if quick else 3)
     say("memory")
     res["memory"] = bench_memory(0.05 if quick else 1.0, 0.2 if quick else 4.0)
     say("sweep: local Dask cluster against one worker")

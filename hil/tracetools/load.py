@@ -31,6 +31,7 @@ import numpy as np
 from hil.errors import TraceError
 from hil.nodes.rules import frame_ticks
 from hil.wire import frames
+from hil.wire.trace_formats import require_package
 
 MAX_DATA = 64  # [bytes] CAN FD payload
 TICK_IDS = (frames.PLANT_SAMPLE_ID, frames.GATE_COMMAND_ID)  # frames that carry their tick
@@ -113,6 +114,7 @@ class Trace:
 def _messages(path: Path, problems: list) -> list:
     """python-can's messages of the file, stopping (reported) at a reader error."""
     try:
+        require_package(path)
         reader = can.LogReader(path)
     except ValueError as err:
         raise TraceError(f"trace file {path}: {err}") from None

@@ -306,7 +306,7 @@ class FrameRecorder:
             if suffixes.count(suffix) > 1:
                 raise ValueError(f"trace file {path}: the recorder writes one file of each "
                                  f"format, and {suffixes.count(suffix)} are {suffix}")
-            trace_formats.require_writer(path)
+            trace_formats.require_package(path)
         for path, suffix in zip(paths, suffixes):
             if suffix == ".log":
                 self._log_path = path
@@ -670,7 +670,7 @@ def run_formats(formats) -> tuple:
     if len(set(names)) != len(names):
         raise ValueError(f"trace formats: {','.join(names)} names one twice")
     for name in names:
-        trace_formats.require_writer(f"trace.{name}")
+        trace_formats.require_package(f"trace.{name}")
     return tuple(names)
 
 
@@ -679,6 +679,7 @@ def read_trace(path) -> list:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"trace file {path} does not exist")
+    trace_formats.require_package(path)
     try:
         reader = can.LogReader(path)
     except ValueError as err:
@@ -697,7 +698,7 @@ def write_frames(dst, frames, *, channel: str = "vcan0") -> int:
     """
     dst = Path(dst)
     trace_formats.suffix_of(dst)
-    trace_formats.require_writer(dst)
+    trace_formats.require_package(dst)
     fd = [f for f in frames if f[3]]
     if fd:
         refusal = trace_formats.fd_refusal(dst, int(fd[0][1]), len(fd), len(frames))

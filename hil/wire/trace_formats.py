@@ -27,6 +27,8 @@ import can
 from can.io.generic import TextIOMessageWriter
 from can.util import channel2int
 
+from hil.python_can import mf4_support
+
 # suffix -> (format name, carries CAN FD frames)
 FORMATS = {
     ".log": ("candump -L", True),
@@ -81,12 +83,13 @@ def channel_number(channel: str) -> int:
     return number if number is not None else 0
 
 
-def require_writer(path) -> None:
+def require_package(path) -> None:
     """ValueError naming what is missing when `path`'s format needs a package that is
-    not installed (.mf4: asammdf)."""
+    not installed (.mf4: asammdf, made known to python-can: hil.python_can), before it
+    is read or written."""
     if suffix_of(path) == ".mf4":
         try:
-            import asammdf  # noqa: F401
+            mf4_support()
         except ImportError:
             raise ValueError(f"trace file {path}: .mf4 needs asammdf ({MF4_EXTRA})") from None
 
@@ -135,7 +138,7 @@ def open_writer(path, channel: str, start: float):
     """A python-can writer for a .asc, .mf4, .csv or .trc `path`, its header at
     `start` [s] (the first frame's time)."""
     suffix = suffix_of(path)
-    require_writer(path)
+    require_package(path)
     if suffix == ".asc":
         return _ASCWriter(path, channel=channel_number(channel) + 1)
     if suffix == ".mf4":
