@@ -495,12 +495,13 @@ def sweep_ceiling(grid=SWEEP_GRID, overrides=(), scenario: str = "srm-loria", ro
     import multiprocessing
 
     from hil.sweep import plan
+    from hil.sweep.point import warm_up
 
     _, tasks, _ = plan(scenario, set=list(overrides), grid=list(grid))
     ctx = multiprocessing.get_context("spawn")
     best = {1: 0.0, 2: 0.0}
     with ctx.Pool(2) as pool:
-        pool.map(_warm_point, [tasks[0]] * 2, chunksize=1)
+        pool.map(warm_up, [tasks[0]] * 2, chunksize=1)
         for _ in range(rounds):
             for n in (1, 2):
                 start_at = time.time() + 0.5  # [s] wall clock: the same instant for both
@@ -508,12 +509,6 @@ def sweep_ceiling(grid=SWEEP_GRID, overrides=(), scenario: str = "srm-loria", ro
                 best[n] = max(best[n], sum(len(tasks) / s for s in runs))
     return {"points": len(tasks), "rounds": rounds, "one_process_points_per_s": best[1],
             "two_processes_points_per_s": best[2], "speedup": best[2] / best[1]}
-
-
-def _warm_point(task: dict) -> None:
-    from hil.sweep.point import warm_up
-
-    warm_up(task)
 
 
 def _serial_points(tasks: list, start_at: float) -> float:

@@ -274,7 +274,7 @@ class LiveOutputs:
     def _pass(self, final: bool) -> None:
         with self._lock:
             for pump in (self.trace.pump, self.signals.pump):
-                for _ in range(8):  # a failed file raises once: the pass goes on with the others
+                while True:  # a failed file raises once, then is dropped: the pass goes on
                     try:
                         pump(final)
                         break

@@ -63,7 +63,10 @@ def holder(path) -> int | None:
 @contextlib.contextmanager
 def hold(path, option: str = "--out"):
     """The run's lock on its output directory, held while the block runs; OutDirError
-    when another run holds it."""
+    when another run holds it. `path` None (a run that writes nothing): no lock."""
+    if path is None:
+        yield None
+        return
     path = Path(path)
     fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)  # not inherited by the nodes (PEP 446)
     try:

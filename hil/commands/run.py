@@ -121,66 +121,55 @@ def execute(scenario, out: Path | None, *, in_process: bool = False, bus: str = 
     The run holds `out` for its whole length (hil.out_dir.hold: a second run into it
     meanwhile is refused); a file that cannot be written (a full disk) ends it as a
     failed run, the outputs kept as far as they go."""
-    import contextlib
-
-    from hil.out_dir import hold
-
-    with hold(out) if out is not None else contextlib.nullcontext():
-        return _execute(scenario, out, in_process=in_process, bus=bus, realtime=realtime,
-                        timeout=timeout, progress=progress, say=say, plot=plot,
-                        record_frames=record_frames, trace=trace, record_every=record_every)
-
-
-def _execute(scenario, out, *, in_process, bus, realtime, timeout, progress, say, plot,
-             record_frames, trace, record_every):
     import numpy as np
 
     from hil.errors import WriteError
     from hil.live_outputs import ColumnStore
-    from hil.out_dir import write_failure
+    from hil.out_dir import hold, write_failure
     from hil.report import build_report, write_outputs
     from hil.run import remove_parts
     from hil.stop_signals import answered
 
-    trace = dict(trace or {})
-    if in_process:
-        from hil.nodes.batch import run_batch as run  # compiled; falls back to the Python loop
+    with hold(out):  # None: no directory, nothing to hold
+        trace = dict(trace or {})
+        if in_process:
+            from hil.nodes.batch import run_batch as run  # compiled; falls back to the Python loop
 
-        t0 = time.perf_counter()
-        result = run(scenario, record_frames=record_frames or out is not None,
-                     progress=(lambda k, n: progress(k, n, time.perf_counter() - t0)) if progress else None)
-        facts = {"run": {"mode": "lock-step (in-process)", "faults": result.fault_record,
-                         "record_every": record_every}}
-        if out is not None:
-            try:
-                result.frames.write_trace(out, scenario.tick, **trace)
-            except WriteError as exc:  # the other trace files are written
-                result.error, facts["run"]["failure"] = str(exc), write_failure(exc)
-        result.signals = {k: v[::record_every] for k, v in result.signals.items()}
-    else:
-        from hil.run import RunOptions, run_on_bus
+            t0 = time.perf_counter()
+            result = run(scenario, record_frames=record_frames or out is not None,
+                         progress=(lambda k, n: progress(k, n, time.perf_counter() - t0)) if progress else None)
+            facts = {"run": {"mode": "lock-step (in-process)", "faults": result.fault_record,
+                             "record_every": record_every}}
+            if out is not None:
+                try:
+                    result.frames.write_trace(out, scenario.tick, **trace)
+                except WriteError as exc:  # the other trace files are written
+                    result.error, facts["run"]["failure"] = str(exc), write_failure(exc)
+            result.signals = {k: v[::record_every] for k, v in result.signals.items()}
+        else:
+            from hil.run import RunOptions, run_on_bus
 
-        opts = RunOptions(bus=bus, realtime=realtime, timeout=timeout, progress=progress, say=say,
-                          trace=trace, record_every=record_every)
-        result, facts = run_on_bus(scenario, out, opts)
-    if progress:  # the bar as the run ended: 100 % for a complete run
-        progress(result.ticks, scenario.ticks, result.wall_time, final=True)
-        sys.stderr.write("\n")
-    if out is None:
-        return result, build_report(result, facts)
-    try:
+            opts = RunOptions(bus=bus, realtime=realtime, timeout=timeout, progress=progress, say=say,
+                              trace=trace, record_every=record_every)
+            result, facts = run_on_bus(scenario, out, opts)
+        if progress:  # the bar as the run ended: 100 % for a complete run
+            progress(result.ticks, scenario.ticks, result.wall_time, final=True)
+            sys.stderr.write("\n")
+        if out is None:
+            return result, build_report(result, facts)
         try:
-            report = write_outputs(result, out, facts, plot=plot)
-        except WriteError:  # report.json: nothing left to keep in .parts
-            remove_parts(out)
-            raise
-        if isinstance(result.signals, ColumnStore):  # its columns are in .parts: read them
-            npz = out / "signals.npz"  # from signals.npz from now on (none if it failed)
-            result.signals = np.load(npz) if npz.exists() else {}
-        remove_parts(out)  # the nodes' raw recordings: everything in them is in the outputs
-    finally:
-        answered()  # a stop signal from here on stops what comes next (hil sweep's points)
-    return result, report
+            try:
+                report = write_outputs(result, out, facts, plot=plot)
+            except WriteError:  # report.json: nothing left to keep in .parts
+                remove_parts(out)
+                raise
+            if isinstance(result.signals, ColumnStore):  # its columns are in .parts: read them
+                npz = out / "signals.npz"  # from signals.npz from now on (none if it failed)
+                result.signals = np.load(npz) if npz.exists() else {}
+            remove_parts(out)  # the nodes' raw recordings: everything in them is in the outputs
+        finally:
+            answered()  # a stop signal from here on stops what comes next (hil sweep's points)
+        return result, report
 
 
 def handle(args) -> int:
