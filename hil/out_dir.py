@@ -7,8 +7,9 @@ disk). `hold(path, option)` is the advisory lock a run keeps on the directory fo
 whole length (`flock` on a descriptor of the directory itself: nothing is left in it,
 and the lock dies with the process, so a killed run never blocks the next); a second run
 into the same directory meanwhile is refused with OutDirError naming the holder's pid.
-`written(path)` turns the OSError of a write into a WriteError naming the file, and
-`write_failure(err)` is the `run.failure` of report.json for a run it ended.
+`written(path)` turns the OSError of a write into a WriteError naming the file,
+`write_whole(path, text)` writes a file whole or not at all (a full disk leaves no torn
+report), and `write_failure(err)` is the `run.failure` of report.json for a run it ended.
 """
 from __future__ import annotations
 
@@ -91,6 +92,19 @@ def written(path):
         raise
     except OSError as exc:
         raise WriteError.of(exc, path) from None
+
+
+def write_whole(path, text: str) -> None:
+    """`text` into `path` through a file beside it renamed into place: the old file or
+    the new one, never half of one; WriteError naming `path` if it cannot be written."""
+    path = Path(path)
+    aside = path.with_name(f".{path.name}.writing")
+    try:
+        with written(path):
+            aside.write_text(text)
+            os.replace(aside, path)
+    finally:
+        aside.unlink(missing_ok=True)
 
 
 def write_failure(exc: WriteError) -> dict:

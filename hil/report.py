@@ -243,22 +243,37 @@ def _clean(value):
 def write_outputs(result, out_dir, facts: dict | None = None, plot: bool = True) -> dict:
     """report.json, signals.npz and summary.png of `result` in out_dir; returns the report.
 
-    A file that cannot be written (a full disk) is removed (a torn archive or image is
-    of no use, and its room goes to the others), and the run counts as failed, if
-    nothing failed before, with that file's error: report.json says so. A report.json
-    that cannot be written raises its WriteError."""
+    report.json is written first (on a full disk the few kilobytes that say what happened
+    matter most), and again whenever a file after it fails. A file that cannot be written
+    is removed (a torn archive or image is of no use, and its room goes to the others),
+    and the run counts as failed, if nothing failed before, with that file's error:
+    report.json says so. A report.json that cannot be written raises its WriteError
+    (it is written whole or not at all)."""
     from hil.errors import WriteError
-    from hil.out_dir import write_failure, written
+    from hil.out_dir import write_failure, write_whole, written
 
     out = Path(out_dir)
     facts = facts if facts is not None else {}
+    run_frames = None
+    trace = out / "trace.log"
+    if result.frames is None and trace.exists() and result.scenario.section("timing").get("target"):
+        from hil.wire.trace import read_trace
 
-    def failed(exc: WriteError, path: Path) -> None:
+        run_frames = [(m.arbitration_id, bytes(m.data)) for m in read_trace(trace)]
+
+    def write_report() -> dict:
+        report = build_report(result, facts, run_frames)
+        write_whole(out / "report.json", json.dumps(_clean(report), indent=2) + "\n")
+        return report
+
+    def failed(exc: WriteError, path: Path) -> dict:
         path.unlink(missing_ok=True)
         if not result.error:
             result.error = str(exc)
             facts.setdefault("run", {})["failure"] = write_failure(exc)
+        return write_report()  # it says why the run failed
 
+    report = write_report()
     npz = out / "signals.npz"
     try:
         with written(npz):
@@ -267,14 +282,7 @@ def write_outputs(result, out_dir, facts: dict | None = None, plot: bool = True)
             else:
                 np.savez(npz, **result.signals)
     except WriteError as exc:
-        failed(exc, npz)
-    run_frames = None
-    trace = out / "trace.log"
-    if result.frames is None and trace.exists() and result.scenario.section("timing").get("target"):
-        from hil.wire.trace import read_trace
-
-        run_frames = [(m.arbitration_id, bytes(m.data)) for m in read_trace(trace)]
-    report = build_report(result, facts, run_frames)
+        report = failed(exc, npz)
     if plot:
         from hil.plots import summary_plot
 
@@ -283,10 +291,5 @@ def write_outputs(result, out_dir, facts: dict | None = None, plot: bool = True)
             with written(png):
                 summary_plot(result, report, png)
         except WriteError as exc:
-            completed = not result.error
-            failed(exc, png)
-            if completed:  # the report says why the run failed
-                report = build_report(result, facts, run_frames)
-    with written(out / "report.json"):
-        (out / "report.json").write_text(json.dumps(_clean(report), indent=2) + "\n")
+            report = failed(exc, png)
     return report

@@ -64,6 +64,8 @@ def as_stopped(exc: KeyboardInterrupt) -> Stopped:
 
 
 _stopping: list[int] = []  # the stop signal being answered, if any
+_deferring: list[int] = []  # one entry per deferred() block the main thread is in
+_deferred: list[int] = []  # the stop signal that came inside one, answered on leaving it
 
 
 def _raise(signum, _frame):
@@ -71,8 +73,31 @@ def _raise(signum, _frame):
     Ctrl-C does not cut short the writing of what the first one saved."""
     if _stopping:
         return
+    if _deferring:
+        if not _deferred:
+            _deferred.append(signum)
+        return
     _stopping.append(signum)
     raise Stopped(signum)
+
+
+@contextlib.contextmanager
+def deferred():
+    """A stop signal that comes inside the block is answered on leaving it: for a change
+    that must not be cut in half (a node leaving the bus, whose last one out removes the
+    channel). Main thread only (the handlers run there); elsewhere a no-op."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    _deferring.append(1)
+    try:
+        yield
+    finally:
+        _deferring.pop()
+        if not _deferring and _deferred:
+            signal.raise_signal(_deferred.pop())  # the handler now in place answers it
 
 
 @contextlib.contextmanager
@@ -92,6 +117,7 @@ def stop_on_signals(signals=STOP_SIGNALS):
         for s, handler in before.items():
             signal.signal(s, handler)
         _stopping.clear()
+        _deferred.clear()
 
 
 def exit_with_parent() -> bool:

@@ -9,6 +9,7 @@ import os
 import pathlib
 import random
 import shutil
+import signal
 import tempfile
 import stat
 import time
@@ -18,6 +19,7 @@ import pytest
 
 from hil.bus.local import LocalBus, check_private_dir
 from hil.bus.transport import new_channel_name
+from hil.stop_signals import Stopped, stop_on_signals
 
 
 @pytest.fixture
@@ -233,6 +235,26 @@ def test_last_node_leaving_removes_the_channel_directory(channel):
     assert not os.path.exists(directory)
     c = can.Bus(interface="hil_local", channel=channel)  # and the channel can be reopened
     c.shutdown()
+
+
+def test_a_stop_signal_while_the_last_node_leaves_is_answered_after_it(channel, monkeypatch):
+    """SIGTERM in the middle of shutdown (a `hil run` node when its host dies): the node
+    leaves the channel whole (the last one out removes it), then the signal stops it."""
+    a = can.Bus(interface="hil_local", channel=channel)
+    directory = a.channel_path
+    remove_stale = LocalBus._remove_stale
+
+    def signalled_midway(self, name):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)  # the handler has had its chance to run here
+        remove_stale(self, name)
+
+    monkeypatch.setattr(LocalBus, "_remove_stale", signalled_midway)
+    with pytest.raises(Stopped) as stopped:
+        with stop_on_signals():
+            a.shutdown()
+    assert stopped.value.signum == signal.SIGTERM
+    assert not os.path.exists(directory)
 
 
 def test_two_channels_are_isolated(nodes):

@@ -21,6 +21,7 @@ from hil.bus.local import DATAGRAM, LocalBus
 from hil.bus.native import frame_of, put_datagram
 from hil.nodes import inprocess
 from hil.nodes.bus_nodes import SentFrames, firmware_loop, read_sent_frames
+from hil.nodes.compiled_io import NativeLink
 from hil.nodes.compiled_steps import PlantStep
 from hil.nodes.sink import RowSink, read_rows
 from hil.scenario import load_scenario
@@ -147,6 +148,39 @@ def test_the_compiled_io_loop_on_the_local_bus_answers_as_firmware_side(tmp_path
         player.shutdown()
     _assert_same_node(python, out["r"])
     assert python_bus.sent == heard
+
+
+def test_a_socket_handed_to_a_compiled_loop_is_read_by_that_loop_alone():
+    """A node of the same process blocked sending to a node whose socket a compiled loop
+    reads must wait for room, not drain that socket into the backlog behind the loop's
+    back (the loop would then meet newer frames before the drained ones)."""
+    channel = f"cs-{np.random.randint(1 << 30)}"
+    node_bus, player = LocalBus(channel=channel), LocalBus(channel=channel)
+    try:
+        link = NativeLink(node_bus, (frames.GATE_COMMAND_ID,))
+        sent, refused = [], []
+
+        def flood():
+            try:
+                for i in range(40):  # the socket holds 10 (net.unix.max_dgram_qlen)
+                    player.send_frame(0x100, bytes([i]), True, True, timeout=0.3)
+                    sent.append(i)
+            except can.CanOperationError as error:
+                refused.append(str(error))
+
+        sender = threading.Thread(target=flood)
+        sender.start()
+        sender.join(10.0)
+        assert refused and "is not reading" in refused[0]
+        assert len(node_bus._backlog) == 0  # nothing moved behind the loop's back
+        link.close()
+        order = []
+        while (frame := node_bus.recv_frame(0.0)) is not None:
+            order.append(frame[1][0])
+        assert order == sent  # and, handed back, the bus reads them in order
+    finally:
+        node_bus.shutdown()
+        player.shutdown()
 
 
 def test_the_compiled_plant_step_integrates_and_latches_as_plant_side(tmp_path):

@@ -201,7 +201,8 @@ def test_a_host_killed_with_sigkill_leaves_no_process_and_a_readable_trace(tmp_p
     deadline = time.monotonic() + 2.0
     while list((tmp_path / "can").iterdir()) and time.monotonic() < deadline:
         time.sleep(0.02)
-    assert not list((tmp_path / "can").iterdir())
+    left = sorted(str(p.relative_to(tmp_path)) for p in (tmp_path / "can").rglob("*"))
+    assert not left, f"the channel outlived its nodes by 2 s: {left}"
     log = out / "trace.log"
     raw = log.read_bytes()
     assert raw.endswith(b"\n") and raw.count(b"\n") > 5_000

@@ -206,11 +206,15 @@ def test_a_killed_holder_leaves_no_lock(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def readable_log(path: Path) -> list:
-    """trace.log's frames, which python-can reads to the last: whole lines only."""
+def readable_log(path: Path, may_be_empty: bool = False) -> list:
+    """trace.log's frames, which python-can reads to the last: whole lines only (none,
+    if `may_be_empty`, where the disk may fill before the trace's first write)."""
     text = path.read_bytes()
-    assert text.endswith(b"\n")
     frames = read_trace(path)
+    if may_be_empty and not text:
+        assert frames == []
+        return frames
+    assert text.endswith(b"\n")
     assert len(frames) == text.count(b"\n") > 0
     stamps = [m.timestamp for m in frames]
     assert stamps == sorted(stamps)
@@ -271,9 +275,11 @@ def test_bus_run_node_past_a_file_size_limit(tmp_path, warm):
 
 def test_bus_run_trace_past_a_file_size_limit(tmp_path, warm):
     """trace.asc (some 390 bytes a tick) reaches the limit first, in the host's writer:
-    the run ends with its line, trace.log holds every frame up to the end of the run."""
+    the run ends with its line, trace.log holds every frame up to the end of the run.
+    The nodes record one row in 64 ticks, so that none of their files can reach the limit
+    within the run's 30,000 ticks (the host writes its traces a merge lag behind them)."""
     out = tmp_path / "out"
-    done, wall, left = hil_run(tmp_path, "--bus", "local", "--no-plot", "--record-every", "4",
+    done, wall, left = hil_run(tmp_path, "--bus", "local", "--no-plot", "--record-every", "64",
                                "--trace-format", "log,asc", "--set", "scenario.duration=3",
                                "--out", str(out), limit=LIMIT)
     assert done.returncode == 1, done.stderr
@@ -291,7 +297,9 @@ def test_bus_run_trace_past_a_file_size_limit(tmp_path, warm):
 
 
 def test_bus_run_on_a_full_disk(tmp_path, warm):
-    """A 2 MB tmpfs fills: ENOSPC, in whichever file meets it first."""
+    """A 2 MB tmpfs fills: ENOSPC, in whichever file meets it first (the nodes' own
+    recordings may fill it before the host's first write of trace.log); report.json,
+    written first, says so."""
     disk = tmp_path / "disk"
     disk.mkdir()
     mount("-t", "tmpfs", "-o", "size=2m", "tmpfs", str(disk))
@@ -303,8 +311,11 @@ def test_bus_run_on_a_full_disk(tmp_path, warm):
         line = one_line(done.stderr)
         m = re.search(r"(\S+): No space left on device", line)
         assert m and m.group(1).startswith(str(out)), line
-        failed_report(out, line)
-        readable_log(out / "trace.log")
+        report = failed_report(out, line)
+        frames = readable_log(out / "trace.log", may_be_empty=True)
+        coverage = report["run"]["coverage"]
+        if not any(u.startswith(f"{out}/trace.log: ") for u in coverage["unwritten"]):
+            assert len(frames) == coverage["trace"]["frames"]  # not cut short: all of them
         assert wall < 60 and left == []
     finally:
         subprocess.run(["umount", str(disk)], capture_output=True)

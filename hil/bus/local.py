@@ -91,6 +91,8 @@ import can
 from can import BusABC, CanOperationError, Message
 from can.bus import CanProtocol
 
+from hil.stop_signals import deferred
+
 # SocketCAN constants (linux/can.h)
 CAN_EFF_FLAG = 0x80000000  # extended frame format
 CAN_RTR_FLAG = 0x40000000  # remote transmission request
@@ -353,7 +355,9 @@ class LocalBus(BusABC):
         ensure_private_dir(self._base_dir)
 
         self._tx_lock = threading.Lock()  # one sender at a time within this process
-        self._rx_lock = threading.Lock()  # one reader of the socket/backlog at a time
+        # one reader of the socket/backlog at a time; re-entrant for a compiled loop's
+        # thread, which holds it while the loop reads the socket itself (hand_reading_over)
+        self._rx_lock = threading.RLock()
         self._backlog: deque[bytes] = deque()  # frames drained from our socket while blocked
         self._peers: list[tuple[str, socket.socket]] = []  # (socket file name, connected socket)
         self._peer_filters: dict[str, tuple] = {}  # socket file name -> its filters (filtering peers only)
@@ -514,7 +518,7 @@ class LocalBus(BusABC):
         if self._is_shutdown:
             return
         super().shutdown()
-        with self._tx_lock:
+        with deferred(), self._tx_lock:  # a stop signal must not cut the leaving in half
             if self._sock is None:
                 return
             try:
@@ -789,6 +793,16 @@ class LocalBus(BusABC):
                 "peer_fds": np.array([sock.fileno() for _n, sock in peers], dtype=np.int64),
                 "accepts": accepts,
             }
+
+    def hand_reading_over(self) -> None:
+        """A compiled loop of this thread reads our socket itself until hand_reading_back:
+        no other thread reads or drains it meanwhile (a node of this process waiting to
+        send to us would otherwise move frames into the backlog behind the loop's back,
+        and the loop would meet them after newer ones). This thread still drains it."""
+        self._rx_lock.acquire()
+
+    def hand_reading_back(self) -> None:
+        self._rx_lock.release()
 
     def send_rest(self, datagram, can_id: int, start: int, timeout: Optional[float] = None) -> None:
         """Finish a fan-out a compiled loop began with the peers of its native_view: send

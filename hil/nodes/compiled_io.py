@@ -40,13 +40,18 @@ class NativeLink:
 
     def __init__(self, bus, can_ids):
         self.bus, self.can_ids = bus, tuple(can_ids)
+        bus.hand_reading_over()  # back in close()
         self.io = np.zeros(IO_SIZE, dtype=np.int64)
         self.rxbuf = np.zeros(DATAGRAM_SIZE + 1, dtype=np.uint8)  # + 1: a longer one shows
         self.txbuf = np.zeros(DATAGRAM_SIZE, dtype=np.uint8)
         self.io[IO_SPIN_NS] = int(bus.busy_poll * 1e9)
         self.io[IO_IDLE_MS] = IDLE_MS
         self.view = None
-        self.refresh()
+        try:
+            self.refresh()
+        except BaseException:
+            bus.hand_reading_back()
+            raise
 
     @staticmethod
     def available(bus) -> bool:
@@ -94,8 +99,11 @@ class NativeLink:
                                 f"{os.strerror(int(self.io[IO_ERRNO]))}")
 
     def close(self) -> None:
-        """Drop the view of the channel's shared map (the bus can then close it)."""
-        self.view = None
+        """Drop the view of the channel's shared map (the bus can then close it), and
+        hand the socket's reading back to the bus."""
+        if self.view is not None:
+            self.view = None
+            self.bus.hand_reading_back()
 
 
 def _profiled(io, profile) -> None:
