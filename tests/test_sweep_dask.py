@@ -29,10 +29,11 @@ def _start(cmd, log):
 
 
 def _stop(procs):
-    for p in procs:
+    """The workers first, then the scheduler (a worker whose scheduler went first tries
+    to reconnect until killed): SIGTERM, and SIGKILL for one that does not end in 10 s."""
+    for p in reversed(procs):
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGTERM)
-    for p in procs:
         try:
             p.wait(10)
         except subprocess.TimeoutExpired:
