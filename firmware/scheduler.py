@@ -34,8 +34,10 @@ have to be run by each runner, inside each compiled loop (the loop holds its own
 the ISR's machine code), on a scratch copy of the firmware's state and the plant's first
 sample, and would still leave the run's own state's pages cold; the label needs none of
 that and stays true whatever made the first calls slow. A later slow call (a preemption by
-the host's OS, hundreds of us at a random tick, or a real slow path) is an overrun as
-before.
+the host's OS, hundreds of us at a random tick, or a real slow path) is an overrun of
+the record, and the record keeps the ticks of the first MAX_OVERRUN_TICKS of them
+(T_OVERRUN_TICKS), so that a report can re-run those calls and tell the two apart
+(hil.overrun_check).
 """
 import math
 
@@ -55,13 +57,16 @@ N_BINS = LINEAR_NS + BINS_PER_OCTAVE * N_OCTAVES
 
 COLD_CALLS = 2      # the first calls of each ISR in a run that are cold (not in min, max, overruns)
 MAX_COLD_CALLS = 4  # slots of the record for the cold calls' durations
+MAX_OVERRUN_TICKS = 16  # slots of the record for the ticks of the first overruns
 
 # timing record layout, int64[n_isr, TIMING_WIDTH]. T_COUNT and the histogram hold every
 # call; T_SUM, T_MIN, T_MAX, T_WORST_TICK and T_OVERRUNS the calls after the cold ones;
-# T_COLD the number of first calls that are cold, T_COLD_NS.. their durations in call order
+# T_COLD the number of first calls that are cold, T_COLD_NS.. their durations in call
+# order; T_OVERRUN_TICKS.. the ticks of the first overruns, in call order
 T_COUNT, T_SUM, T_MIN, T_MAX, T_WORST_TICK, T_OVERRUNS, T_BUDGET, T_COLD = range(8)
 T_COLD_NS = 8
-T_HIST = T_COLD_NS + MAX_COLD_CALLS
+T_OVERRUN_TICKS = T_COLD_NS + MAX_COLD_CALLS
+T_HIST = T_OVERRUN_TICKS + MAX_OVERRUN_TICKS
 TIMING_WIDTH = T_HIST + N_BINS
 
 
@@ -93,6 +98,11 @@ def cold_durations(row: np.ndarray) -> np.ndarray:
     return row[T_COLD_NS:T_COLD_NS + min(int(row[T_COLD]), int(row[T_COUNT]))]
 
 
+def overrun_ticks(row: np.ndarray) -> np.ndarray:
+    """The ticks of the first overruns (up to MAX_OVERRUN_TICKS) one ISR's row holds."""
+    return row[T_OVERRUN_TICKS:T_OVERRUN_TICKS + min(int(row[T_OVERRUNS]), MAX_OVERRUN_TICKS)]
+
+
 @njit(cache=True, nogil=True)
 def bin_of(ns):
     """Histogram bin of a duration [ns]."""
@@ -122,7 +132,8 @@ def bin_lower_ns(b: int) -> float:
 @njit(cache=True, nogil=True)
 def record_call(timing, index, ns, tick):
     """Fold one call of ISR `index` that took `ns` at `tick` into the timing record; one of
-    its first T_COLD calls goes to its own slot, not into min, max, worst tick, overruns."""
+    its first T_COLD calls goes to its own slot, not into min, max, worst tick, overruns;
+    an overrun's tick goes to the next free T_OVERRUN_TICKS slot."""
     row = timing[index]
     row[T_COUNT] += 1
     row[T_HIST + bin_of(ns)] += 1
@@ -136,7 +147,10 @@ def record_call(timing, index, ns, tick):
         row[T_MAX] = ns
         row[T_WORST_TICK] = tick
     if ns > row[T_BUDGET]:
-        row[T_OVERRUNS] += 1
+        n = row[T_OVERRUNS]
+        if n < MAX_OVERRUN_TICKS:
+            row[T_OVERRUN_TICKS + n] = tick
+        row[T_OVERRUNS] = n + 1
 
 
 @njit(cache=True, nogil=True)

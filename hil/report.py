@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from firmware.scheduler import T_OVERRUNS
 from hil.timing import clock_overhead_ns, isr_statistics
 from hil.wire import frames
 
@@ -56,7 +57,12 @@ UNITS = (
     ("isr_timing.isrs[].cycles.*load", "share of the ISR's period on the target (1 = 100 %)"),
     ("isr_timing.isrs[].cycles.*", "target cycles (hil.cycles)"),
     ("isr_timing.isrs[].calls", "calls"),
-    ("isr_timing.isrs[].overruns", "calls over budget after the cold ones"),
+    ("isr_timing.isrs[].overruns", "calls over budget after the cold ones, less those "
+     "whose re-run fits the budget (interrupted)"),
+    ("isr_timing.isrs[].over_budget", "calls over budget after the cold ones"),
+    ("isr_timing.isrs[].interrupted", "calls over budget whose re-run fits it (hil.overrun_check)"),
+    ("isr_timing.isrs[].reruns.ticks[]", "ticks"),
+    ("isr_timing.isrs[].reruns.fastest_ns[]", "ns (host)"),
     ("isr_timing.isrs[].cold_calls", "calls (the run's first ones: firmware.scheduler.COLD_CALLS)"),
     ("isr_timing.overrun_policy.*", "calls"),
     ("isr_timing.missed_gate_commands", "count"),
@@ -154,14 +160,12 @@ def isr_cycles_of_run(result, run_frames=None) -> list[dict] | None:
     """Each ISR's cycles on the scenario's `timing.target` (hil.cycles.run), or None when the
     scenario names no target. `run_frames`: the run's (can_id, payload) pairs in canonical
     order, when `result` carries no FrameLog (a bus run: its trace)."""
-    frames_in_order = run_frames
     sc = result.scenario
     if not sc.section("timing").get("target"):
         return None
     from hil.cycles.run import run_cycles
 
-    if frames_in_order is None and result.frames is not None:
-        frames_in_order = ((can_id, payload) for _, can_id, payload in result.frames.rows())
+    frames_in_order = run_frames_in_order(result, run_frames)
     if frames_in_order is None:
         return [{"target": sc.section("timing")["target"], "calls": 0, "error": "no frames recorded"}
                 for _ in result.isr_specs]
@@ -170,6 +174,49 @@ def isr_cycles_of_run(result, run_frames=None) -> list[dict] | None:
     except (ValueError, RuntimeError) as exc:  # nothing to replay, or an ISR it cannot count
         return [{"target": sc.section("timing")["target"], "calls": 0, "error": str(exc)}
                 for _ in result.isr_specs]
+
+
+def run_frames_in_order(result, run_frames=None):
+    """The run's (can_id, payload) pairs in canonical order: `run_frames` (a bus run's,
+    read from its trace), or its frame log (in-process), or None."""
+    if run_frames is not None:
+        return run_frames
+    if result.frames is not None:
+        return ((can_id, payload) for _, can_id, payload in result.frames.rows())
+    return None
+
+
+def bus_run_frames(out: Path):
+    """A bus run's DriveCommands and PlantSamples in canonical order, for a replay of its
+    firmware: from the senders' frame logs in OUT/.parts, else from trace.log, else None."""
+    from hil.nodes.recorder import firmware_input_frames
+    from hil.run import PARTS
+
+    pairs = firmware_input_frames(out / PARTS)
+    if pairs is None and (out / "trace.log").exists():
+        from hil.wire.trace import read_trace
+
+        pairs = [(m.arbitration_id, bytes(m.data)) for m in read_trace(out / "trace.log")]
+    return pairs
+
+
+def has_overruns(timing: np.ndarray) -> bool:
+    """Whether a run's timing record counts a call over budget."""
+    return timing.ndim == 2 and timing.shape[1] > T_OVERRUNS and bool(timing[:, T_OVERRUNS].any())
+
+
+def rechecked_overruns(result, run_frames=None) -> list | None:
+    """hil.overrun_check.recheck of a run's over-budget calls, if it had any and its
+    frames are at hand (None otherwise: every call over budget then counts)."""
+    timing = result.timing
+    if not has_overruns(timing):
+        return None
+    pairs = run_frames_in_order(result, run_frames)
+    if pairs is None:
+        return None
+    from hil.overrun_check import recheck
+
+    return recheck(result.scenario, timing, result.isr_specs, pairs)
 
 
 def build_report(result, facts: dict | None = None, run_frames=None) -> dict:
@@ -185,7 +232,8 @@ def build_report(result, facts: dict | None = None, run_frames=None) -> dict:
     simulated = result.ticks * sc.tick  # the ticks run (signals.npz may keep one in N)
     run_facts = dict((facts or {}).get("run", {}))
     faults = run_facts.pop("faults", None) or []
-    isrs = isr_statistics(result.timing, result.isr_specs, timing_cfg["host_to_target"])
+    isrs = isr_statistics(result.timing, result.isr_specs, timing_cfg["host_to_target"],
+                          rechecked_overruns(result, run_frames))
     cycles = isr_cycles_of_run(result, run_frames)
     for stats, c in zip(isrs, cycles or []):
         stats["cycles"] = c
@@ -255,11 +303,9 @@ def write_outputs(result, out_dir, facts: dict | None = None, plot: bool = True)
     out = Path(out_dir)
     facts = facts if facts is not None else {}
     run_frames = None
-    trace = out / "trace.log"
-    if result.frames is None and trace.exists() and result.scenario.section("timing").get("target"):
-        from hil.wire.trace import read_trace
-
-        run_frames = [(m.arbitration_id, bytes(m.data)) for m in read_trace(trace)]
+    if result.frames is None and (result.scenario.section("timing").get("target")
+                                  or has_overruns(result.timing)):
+        run_frames = bus_run_frames(out)
 
     def write_report() -> dict:
         report = build_report(result, facts, run_frames)

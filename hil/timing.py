@@ -50,15 +50,18 @@ def percentile_ns(hist: np.ndarray, q: float) -> float:
     return bin_lower_ns(min(b, N_BINS - 1))
 
 
-def isr_statistics(timing: np.ndarray, specs, host_to_target: float = 1.0) -> list[dict]:
+def isr_statistics(timing: np.ndarray, specs, host_to_target: float = 1.0,
+                   rechecked: list | None = None) -> list[dict]:
     """One dict per ISR (figures in ns unless named otherwise).
 
-    A record without columns (a run that failed before the firmware saved it) gives each
-    ISR zero calls and NaN figures."""
+    `rechecked`: hil.overrun_check.recheck's findings, one per ISR (None: not re-run);
+    without them `overruns` is every call over budget. A record without columns (a run
+    that failed before the firmware saved it) gives each ISR zero calls and NaN figures."""
     if timing.ndim != 2 or timing.shape[1] < T_HIST + N_BINS:
         timing = new_timing([round(s.budget * 1e9) for s in specs])
     out = []
-    for row, spec in zip(timing, specs):
+    for i, (row, spec) in enumerate(zip(timing, specs)):
+        check = rechecked[i] if rechecked is not None else None
         count = int(row[T_COUNT])
         hist = row[T_HIST:T_HIST + N_BINS]
         cold = cold_durations(row)
@@ -81,7 +84,13 @@ def isr_statistics(timing: np.ndarray, specs, host_to_target: float = 1.0) -> li
             "mean_ns": float(mean),
             "max_ns": float(row[T_MAX]) if warm else float("nan"),
             "worst_tick": int(row[T_WORST_TICK]) if warm else -1,
-            "overruns": int(row[T_OVERRUNS]),
+            # calls over budget; with `rechecked` (hil.overrun_check), those whose re-run
+            # fits the budget are `interrupted` (the host's) and out of `overruns`
+            "over_budget": int(row[T_OVERRUNS]),
+            "overruns": int(row[T_OVERRUNS]) if check is None else check["overruns"],
+            "interrupted": None if check is None else check["interrupted"],
+            "reruns": None if check is None else {"ticks": check["rerun_ticks"],
+                                                  "fastest_ns": check["rerun_ns"]},
             "load": float(mean / (spec.period * 1e9)) if warm else float("nan"),
             "histogram": {"bin_lower_ns": [bin_lower_ns(int(b)) for b in nonzero],
                           "counts": [int(hist[b]) for b in nonzero]},
@@ -136,7 +145,7 @@ def summary_lines(isr_timing: dict) -> list[str]:
             f"  ISR {s['name']:<20} calls {s['calls']:>7}  min {us['min_ns']:.2f}  mean {us['mean_ns']:.2f}"
             f"  p50 {us['p50_ns']:.2f}  p99 {us['p99_ns']:.2f}  p99.9 {us['p99_9_ns']:.2f}"
             f"  max {us['max_ns']:.1f} us (tick {s['worst_tick']})  budget {us['budget_ns']:.0f} us"
-            f"  overruns {s['overruns']}  load {100 * s['load']:.2f} %"
+            f"  overruns {s['overruns']}{interrupted_note(s)}  load {100 * s['load']:.2f} %"
             + (f"  target x{s['target']['host_to_target']:g}: p99.9 "
                f"{s['target']['p99_9_ns'] / 1e3:.2f} us" if s["target"]["host_to_target"] != 1 else "")
             + (f"  (first {len(cold)} calls cold: {', '.join(f'{ns / 1e3:.1f}' for ns in cold)} us, "
@@ -148,6 +157,17 @@ def summary_lines(isr_timing: dict) -> list[str]:
         lines.append(f"  (each figure includes the clock's own cost: {overhead['mean_ns']:.0f} ns mean, "
                      f"{overhead['min_ns']:.0f} ns min)")
     return lines
+
+
+def interrupted_note(s: dict) -> str:
+    """' (and 3 calls over budget that the host interrupted: ...)' for a summary line."""
+    n = s.get("interrupted")
+    if not n:
+        return ""
+    slowest = max(ns for ns in s["reruns"]["fastest_ns"] if ns <= s["budget_ns"])
+    calls = "call" if n == 1 else "calls"
+    return (f" (and {n} {calls} over budget that the host interrupted: re-run, "
+            f"{'it takes' if n == 1 else 'each takes'} at most {slowest / 1e3:.2f} us)")
 
 
 def cycles_line(name: str, c: dict) -> str:
@@ -265,23 +285,37 @@ class _RecordingTick:
     `tick` [s]), snapshotting before each, then runs the real tick on the real memory, so
     the run itself is unchanged."""
 
-    def __init__(self, firmware, real_tick, tick: float):
+    def __init__(self, firmware, real_tick, tick: float, wanted: dict | None = None):
         self.firmware = firmware
         self.real_tick = real_tick
         self.divisors = firmware.divisors_for(tick)
         self.counters = np.zeros(len(firmware.isrs), dtype=np.int64)
         self.rows = [([], [], [], []) for _ in firmware.isrs]  # inputs, states, outputs, ticks
+        # None: every call; else ISR name -> the ticks whose calls to record (the others
+        # are not replayed: the run goes at the speed of its real tick in between)
+        self.wanted = None if wanted is None else {
+            i: set(wanted.get(spec.name, ())) for i, spec in enumerate(firmware.isrs)}
+        self.wanted_ticks = None if wanted is None else set().union(*self.wanted.values())
 
     def __call__(self, inputs, state, params, outputs, counters, timing, probe):
+        k = int(inputs[0]["tick"])
+        if self.wanted_ticks is not None and k not in self.wanted_ticks:
+            for i, divisor in enumerate(self.divisors):  # the down-counters go on
+                due(self.counters, i, divisor)
+            self.real_tick(inputs, state, params, outputs, counters, timing, probe)
+            return
         shadow_in, shadow_state, shadow_out = inputs.copy(), state.copy(), outputs.copy()
         for i, (spec, divisor) in enumerate(zip(self.firmware.isrs, self.divisors)):
             if not due(self.counters, i, divisor):
+                continue
+            if self.wanted is not None and k not in self.wanted[i]:
+                spec.dispatcher(shadow_in, shadow_state, params, shadow_out)
                 continue
             ins, sts, outs, ticks = self.rows[i]
             ins.append(shadow_in[0].copy())
             sts.append(shadow_state[0].copy())
             outs.append(shadow_out[0].copy())
-            ticks.append(int(inputs[0]["tick"]))
+            ticks.append(k)
             spec.dispatcher(shadow_in, shadow_state, params, shadow_out)
         self.real_tick(inputs, state, params, outputs, counters, timing, probe)
 
@@ -297,8 +331,11 @@ class _RecordingTick:
         return out
 
 
-def vectors_from_frames(scenario, frames_in_order, source: str = "frames") -> dict[str, IsrVectors]:
-    """Every ISR call of `scenario`'s firmware fed with these frames, recorded per ISR.
+def vectors_from_frames(scenario, frames_in_order, source: str = "frames",
+                        wanted: dict | None = None) -> dict[str, IsrVectors]:
+    """Every ISR call of `scenario`'s firmware fed with these frames, recorded per ISR
+    (or, with `wanted` {ISR name: ticks}, those calls only; the replay stops after the
+    last of them).
 
     `frames_in_order`: (can_id, payload) pairs in canonical order (a trace, a FrameLog).
     DriveCommands and PlantSamples go through the same FirmwareSide as in a run, so each
@@ -310,8 +347,9 @@ def vectors_from_frames(scenario, frames_in_order, source: str = "frames") -> di
     cfg = scenario.section("firmware")
     firmware = firmware_for(cfg["name"])
     side = FirmwareSide(firmware, cfg, scenario.board_config)
-    recorder = _RecordingTick(firmware, side._tick, scenario.tick)
+    recorder = _RecordingTick(firmware, side._tick, scenario.tick, wanted)
     side._tick = recorder
+    last = None if wanted is None else max((max(t) for t in wanted.values() if len(t)), default=-1)
     samples = 0
     for can_id, payload in frames_in_order:
         if can_id == frames.DRIVE_COMMAND_ID:
@@ -319,6 +357,8 @@ def vectors_from_frames(scenario, frames_in_order, source: str = "frames") -> di
         elif can_id == frames.PLANT_SAMPLE_ID:
             side.plant_sample(payload)
             samples += 1
+            if last is not None and side.last_tick >= last:
+                break
     if samples == 0:
         raise ValueError(f"{source}: no PlantSample frame (ID 0x{frames.PLANT_SAMPLE_ID:03X}) to take ISR inputs from")
     return recorder.vectors(source)

@@ -8,9 +8,9 @@ from numba import njit
 
 from firmware import board
 from firmware.isr import REGISTRY, isr
-from firmware.scheduler import (MAX_COLD_CALLS, T_COUNT, T_HIST, T_MAX, T_MIN, T_OVERRUNS,
-                                T_SUM, T_WORST_TICK, bin_lower_ns, bin_of, cold_durations, due,
-                                new_timing, record_call, resync)
+from firmware.scheduler import (MAX_COLD_CALLS, MAX_OVERRUN_TICKS, T_COUNT, T_HIST, T_MAX, T_MIN,
+                                T_OVERRUNS, T_SUM, T_WORST_TICK, bin_lower_ns, bin_of, cold_durations,
+                                due, new_timing, overrun_ticks, record_call, resync)
 from hil.timing import percentile_ns
 from plant.sensors import SensorParams, new_rng, sample
 
@@ -85,10 +85,20 @@ def test_timing_record_counts_extremes_overruns_and_percentiles():
     assert row[T_COUNT] == len(durations) and row[T_MIN] == 100 and row[T_MAX] == 250_000
     assert row[T_WORST_TICK] == len(durations) - 1
     assert row[T_OVERRUNS] == sum(d > 1000 for d in durations)
+    assert overrun_ticks(row).tolist() == [k for k, d in enumerate(durations) if d > 1000]
     hist = row[T_HIST:]
     assert percentile_ns(hist, 50) == float(np.percentile(durations, 50, method="inverted_cdf"))
     # above 4096 ns bins are 1/64 octave wide: the percentile is within 1.1 %
     assert percentile_ns(hist, 100) == pytest.approx(250_000, rel=0.011)
+
+
+def test_the_record_keeps_the_ticks_of_the_first_overruns():
+    timing = new_timing([1000])
+    slow = list(range(5, 5 + 3 * (MAX_OVERRUN_TICKS + 4), 3))  # more than it has slots for
+    for k in range(slow[-1] + 1):
+        record_call(timing, 0, 5000 if k in slow else 100, k)
+    assert timing[0, T_OVERRUNS] == len(slow)
+    assert overrun_ticks(timing[0]).tolist() == slow[:MAX_OVERRUN_TICKS]
 
 
 def test_cold_first_calls_are_counted_apart_from_the_runs_figures():

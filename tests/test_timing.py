@@ -85,6 +85,58 @@ def test_a_slow_first_call_is_cold_and_a_slow_later_call_an_overrun(runner):
     assert s["cold_calls"] == COLD_CALLS and s["cold_ns"][0] >= slow_firmware.COLD_SLOW_NS
     assert s["max_ns"] >= slow_firmware.COLD_SLOW_NS and s["overruns"] >= 1  # the later call
     assert sum(s["histogram"]["counts"]) == 100
+    # re-run, the later slow call is slow again: its own work, an overrun of the firmware
+    late = s["reruns"]["ticks"].index(slow_firmware.LATE_SLOW_TICK)
+    assert s["reruns"]["fastest_ns"][late] >= slow_firmware.COLD_SLOW_NS
+    assert s["overruns"] + s["interrupted"] == s["over_budget"]
+
+
+def test_a_bus_run_is_rechecked_from_its_senders_frame_logs(tmp_path):
+    """A local-bus run's over-budget calls are re-run from the frames its firmware heard,
+    merged from the host's and the plant's frame logs: those of its trace, in its order."""
+    from hil.nodes.recorder import firmware_input_frames
+    from hil.report import write_outputs
+    from hil.run import PARTS, RunOptions, run_on_bus
+    from hil.wire import frames
+    from hil.wire.trace import read_trace
+
+    scenario = load_scenario("srm-loria", ["scenario.duration=0.05"])
+    result, facts = run_on_bus(scenario, tmp_path, RunOptions(bus="local", say=lambda *a: None))
+    pairs = firmware_input_frames(tmp_path / PARTS)
+    heard = (frames.DRIVE_COMMAND_ID, frames.PLANT_SAMPLE_ID)
+    traced = [(m.arbitration_id, bytes(m.data)) for m in read_trace(tmp_path / "trace.log")
+              if m.arbitration_id in heard]
+    assert pairs == traced and len(pairs) == 500 + 50
+    record_call(result.timing, 0, 250_000, 321)  # a preempted call, by hand
+    s = write_outputs(result, tmp_path, facts, plot=False)["isr_timing"]["isrs"][0]
+    assert 321 in s["reruns"]["ticks"] and s["interrupted"] >= 1
+    assert s["overruns"] == s["over_budget"] - s["interrupted"]
+
+
+def test_over_budget_calls_that_re_run_within_budget_were_the_hosts():
+    """Three calls of a run's record made over budget by hand, as a preempted call is (the
+    host's time, not the ISR's): replayed from the run's frames and re-run, each fits its
+    budget, so they are counted as interrupted, and the run has no overrun."""
+    scenario = load_scenario("srm-loria", ["scenario.duration=0.05"])
+    result = run(scenario)
+    clean = build_report(result)["isr_timing"]["isrs"]
+    assert [s["over_budget"] for s in clean] == [s["overruns"] for s in clean]
+    preempted = {0: [120, 121, 377], 1: [200]}  # the speed ISR runs on ticks 0, 10, 20, ...
+    for isr, ticks in preempted.items():
+        for k in ticks:
+            record_call(result.timing, isr, 250_000, k)  # [ns] 250 us: a preemption's length
+    report = build_report(result)
+    for isr, ticks in preempted.items():
+        s = report["isr_timing"]["isrs"][isr]
+        was = clean[isr]["over_budget"]
+        assert s["over_budget"] == was + len(ticks)
+        assert set(ticks) <= set(s["reruns"]["ticks"])
+        assert s["interrupted"] >= len(ticks) and s["overruns"] == s["over_budget"] - s["interrupted"]
+        for k, ns in zip(s["reruns"]["ticks"], s["reruns"]["fastest_ns"]):
+            if k in ticks:
+                assert 0 < ns <= s["budget_ns"]
+    line = "\n".join(summary_lines(report["isr_timing"]))
+    assert "over budget that the host interrupted: re-run" in line
 
 
 class FakeSide:
