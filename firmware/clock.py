@@ -35,9 +35,10 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from firmware.clock_choice import SOURCES, setting_error  # noqa: F401  (re-exported)
+
 _CLOCK_MONOTONIC = 1
 _SYMBOL = "hil_clock_calibration"
-SOURCES = ("clock_gettime", "tsc")
 CALIBRATION_S = 0.005  # [s] TSC calibration interval
 
 # the calibration record: [source (0 clock_gettime, 1 tsc), tsc0, ns0, bits of ns per tick]
@@ -150,18 +151,6 @@ def _invariant_tsc() -> bool:
     except OSError:
         pass
     return False
-
-
-def setting_error() -> str | None:
-    """One line naming what is wrong with the HIL_CLOCK environment value, or None.
-
-    A bad value does not stop the import (the `hil` command checks this first and exits
-    2 with the line; a library user gets it as a RuntimeWarning): the clock then chooses
-    its source as if HIL_CLOCK were unset."""
-    wanted = os.environ.get("HIL_CLOCK", "")
-    if wanted and wanted not in SOURCES:
-        return f"HIL_CLOCK: must be one of {', '.join(SOURCES)} (or unset), got {wanted!r}"
-    return None
 
 
 def _calibrate() -> None:

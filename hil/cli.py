@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-import warnings
 
 from hil.errors import HilError, ScenarioError
 
@@ -60,16 +59,12 @@ def environment_error() -> str | None:
     """One line naming a bad HIL_* environment value (HIL_CLOCK, read by the firmware
     runtime at import; HIL_RT_PRIORITY, by a real-time node) or a NUMBA_DISABLE_JIT that
     turns the compiler off, or None."""
+    from firmware.clock_choice import setting_error
     from hil.environment import jit_setting_error, rt_priority_setting
 
-    error = jit_setting_error()
-    if error:
-        return error
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # reported here, on one line
-        from firmware import clock
-
-    return clock.setting_error() or rt_priority_setting()[1]
+    # light: the firmware clock itself (numba's start-up, a second) is imported later,
+    # by whatever needs it: a bus run starts its nodes first
+    return jit_setting_error() or setting_error() or rt_priority_setting()[1]
 
 
 def main(argv=None) -> int:

@@ -1,5 +1,5 @@
 """The HIL_* environment settings the harness reads (besides HIL_CLOCK, which the firmware
-runtime reads: `firmware.clock.setting_error`), and numba's NUMBA_DISABLE_JIT, which hil
+runtime reads: `firmware.clock_choice.setting_error`), and numba's NUMBA_DISABLE_JIT, which hil
 cannot run under, parsed in one place with their one-line errors. Light on purpose: the
 `hil` command checks them before every subcommand.
 """

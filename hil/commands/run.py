@@ -6,7 +6,6 @@ import time
 from pathlib import Path
 
 from hil.commands import checked_bus, output_dir, positive_seconds, scenario_args
-from hil.timing import summary_lines
 from hil.wire.trace_formats import DEFAULT_RUN_FORMATS, RUN_FORMATS
 
 
@@ -91,6 +90,8 @@ def trace_options(args) -> dict:
 
 
 def print_summary(scenario, report: dict, out: Path, plot: bool, traces=DEFAULT_RUN_FORMATS) -> None:
+    from hil.timing import summary_lines  # numba and the firmware clock: not at parse time
+
     run = report["run"]
     metrics = report.get("metrics", {})
     print(f"{scenario.name}: {run['ticks']} ticks, {run['simulated_time']:.3f} s simulated in "
