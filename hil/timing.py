@@ -300,13 +300,13 @@ class _RecordingTick:
     def __call__(self, inputs, state, params, outputs, counters, timing, probe):
         k = int(inputs[0]["tick"])
         if self.wanted_ticks is not None and k not in self.wanted_ticks:
-            for i, divisor in enumerate(self.divisors):  # the down-counters go on
-                due(self.counters, i, divisor)
             self.real_tick(inputs, state, params, outputs, counters, timing, probe)
             return
         shadow_in, shadow_state, shadow_out = inputs.copy(), state.copy(), outputs.copy()
         for i, (spec, divisor) in enumerate(zip(self.firmware.isrs, self.divisors)):
-            if not due(self.counters, i, divisor):
+            # every call in order (down-counters), or at chosen ticks the firmware's own
+            # rule (firmware.scheduler.resync: slow ISRs on ticks 0, divisor, 2 divisor...)
+            if not (due(self.counters, i, divisor) if self.wanted is None else k % divisor == 0):
                 continue
             if self.wanted is not None and k not in self.wanted[i]:
                 spec.dispatcher(shadow_in, shadow_state, params, shadow_out)
