@@ -57,7 +57,10 @@ class FrameLog:
     def sort_canonical(self) -> None:
         """Put the frames in canonical order: by tick, then RANK within a tick (stable)."""
         n = self.n
-        rank = np.array([RANK.get(int(i), 4) for i in self.can_id[:n]], dtype=np.int64)
+        ids = self.can_id[:n]
+        rank = np.full(n, len(RANK), dtype=np.int64)  # an ID not in RANK: after the others
+        for can_id, r in RANK.items():
+            rank[ids == can_id] = r
         order = np.lexsort((np.arange(n), rank, self.tick[:n]))
         for name in ("tick", "can_id", "length", "data"):
             a = getattr(self, name)
