@@ -32,6 +32,10 @@ from hil.wire.trace import read_trace
 # firmware rows (16 float64, flushed 1000 at a time): the firmware's rows cross it at tick
 # 4000, well before trace.log (some 112 bytes a tick) would at tick 4588
 LIMIT = 4 * 128_000 - 1
+# [bytes] a limit no file of a node's can reach within a 3 s run (its largest, the
+# firmware's rows, 16 float64 a tick: 3.84 MB), and trace.asc (some 390 bytes a tick) does
+# at about tick 10,700: the host's writer, whatever its lag behind the nodes
+TRACE_LIMIT = 4 * 1024 * 1024
 OUTPUTS = ["report.json", "signals.npz", "trace.blf", "trace.log"]  # of a --no-plot run
 
 
@@ -274,14 +278,12 @@ def test_bus_run_node_past_a_file_size_limit(tmp_path, warm):
 
 
 def test_bus_run_trace_past_a_file_size_limit(tmp_path, warm):
-    """trace.asc (some 390 bytes a tick) reaches the limit first, in the host's writer:
-    the run ends with its line, trace.log holds every frame up to the end of the run.
-    The nodes record one row in 64 ticks, so that none of their files can reach the limit
-    within the run's 30,000 ticks (the host writes its traces a merge lag behind them)."""
+    """trace.asc reaches the limit, in the host's writer (no node's file can: TRACE_LIMIT):
+    the run ends with its line, trace.log holds every frame up to the end of the run."""
     out = tmp_path / "out"
-    done, wall, left = hil_run(tmp_path, "--bus", "local", "--no-plot", "--record-every", "64",
+    done, wall, left = hil_run(tmp_path, "--bus", "local", "--no-plot", "--record-every", "4",
                                "--trace-format", "log,asc", "--set", "scenario.duration=3",
-                               "--out", str(out), limit=LIMIT)
+                               "--out", str(out), limit=TRACE_LIMIT)
     assert done.returncode == 1, done.stderr
     line = one_line(done.stderr)
     assert line == f"hil run: {out}/trace.asc: File too large"
