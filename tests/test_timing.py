@@ -119,8 +119,7 @@ def test_over_budget_calls_that_re_run_within_budget_were_the_hosts():
     budget, so they are counted as interrupted, and the run has no overrun."""
     scenario = load_scenario("srm-loria", ["scenario.duration=0.05"])
     result = run(scenario)
-    clean = build_report(result)["isr_timing"]["isrs"]
-    assert [s["over_budget"] for s in clean] == [s["overruns"] for s in clean]
+    clean = build_report(result)["isr_timing"]["isrs"]  # the host may have interrupted some
     preempted = {0: [120, 121, 377], 1: [200]}  # the speed ISR runs on ticks 0, 10, 20, ...
     for isr, ticks in preempted.items():
         for k in ticks:
@@ -131,7 +130,8 @@ def test_over_budget_calls_that_re_run_within_budget_were_the_hosts():
         was = clean[isr]["over_budget"]
         assert s["over_budget"] == was + len(ticks)
         assert set(ticks) <= set(s["reruns"]["ticks"])
-        assert s["interrupted"] >= len(ticks) and s["overruns"] == s["over_budget"] - s["interrupted"]
+        assert s["interrupted"] >= (clean[isr]["interrupted"] or 0) + len(ticks)
+        assert s["overruns"] == s["over_budget"] - s["interrupted"]
         for k, ns in zip(s["reruns"]["ticks"], s["reruns"]["fastest_ns"]):
             if k in ticks:
                 assert 0 < ns <= s["budget_ns"]
