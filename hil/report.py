@@ -207,9 +207,11 @@ def has_overruns(timing: np.ndarray) -> bool:
 
 def rechecked_overruns(result, run_frames=None) -> list | None:
     """hil.overrun_check.recheck of a run's over-budget calls, if it had any and its
-    frames are at hand (None otherwise: every call over budget then counts)."""
+    frames are at hand (None otherwise: every call over budget then counts). Not for a
+    failed run: it ends as soon as its outputs are written, and the re-run's replay would
+    hold it up by up to a second or two."""
     timing = result.timing
-    if not has_overruns(timing):
+    if result.error or not has_overruns(timing):
         return None
     pairs = run_frames_in_order(result, run_frames)
     if pairs is None:
