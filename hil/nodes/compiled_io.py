@@ -40,18 +40,14 @@ class NativeLink:
 
     def __init__(self, bus, can_ids):
         self.bus, self.can_ids = bus, tuple(can_ids)
-        bus.hand_reading_over()  # back in close()
         self.io = np.zeros(IO_SIZE, dtype=np.int64)
         self.rxbuf = np.zeros(DATAGRAM_SIZE + 1, dtype=np.uint8)  # + 1: a longer one shows
         self.txbuf = np.zeros(DATAGRAM_SIZE, dtype=np.uint8)
         self.io[IO_SPIN_NS] = int(bus.busy_poll * 1e9)
         self.io[IO_IDLE_MS] = IDLE_MS
         self.view = None
-        try:
-            self.refresh()
-        except BaseException:
-            bus.hand_reading_back()
-            raise
+        self.refresh()
+        bus.hand_reading_over()  # back in close()
 
     @staticmethod
     def available(bus) -> bool:
