@@ -61,7 +61,7 @@ RECORDING_PAIRS = 11     # recorded / bare run pairs per scenario (the cost: the
 TARGET_SWEEP_SPEEDUP = 1.8       # [x] sweep points/s, local cluster against one worker (2 cores)
 TARGET_SWEEP_OVERHEAD = 0.05     # fraction of a point's run time: scheduling, transfer, the row
 SWEEP_GRID = ("motor.r=4.2,4.4,4.6,4.8,5.0,5.2,5.4,5.6", "firmware.k_p=6e3,8e3,1e4,1.2e4,1.4e4")  # 40 points
-SWEEP_ROUNDS = 3  # alternated rounds of the sweep row (cluster, one worker, ...): the best of each
+SWEEP_ROUNDS = 5  # alternated rounds of the sweep row (cluster, one worker, ...): the best of each
 QUICK_SWEEP_GRID = ("motor.r=4.5,5.5", "firmware.k_p=8e3,1.2e4")  # --quick: 4 points of 0.05 s
 
 

@@ -27,7 +27,7 @@ from typing import Callable
 from hil.errors import HilError, ScenarioError
 from hil.stop_signals import as_stopped
 from hil.sweep.point import LOST, run_point, run_points, warm_up
-from hil.sweep.table import read_table, write_table
+from hil.sweep.table import load_writer, read_table, write_table
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 LOOPBACK = "127.0.0.1"
@@ -112,6 +112,7 @@ def execute(tasks: list[dict], params: list[str], out: Path, engine: Engine, *, 
     try:
         if todo and engine.serial:
             t0 = time.perf_counter()
+            load_writer()
             if todo[0]["bus"] is None:
                 warm_up(todo[0])
             started(t0)
@@ -167,9 +168,14 @@ def _on_dask(todo, engine: Engine, outcome: Outcome, add, started) -> None:
             n = engine.workers or os.cpu_count() or 1
             # every task goes to a worker at once (no queue at the scheduler): a worker
             # starts its next point without waiting a round trip for it; and no sampling
-            # profiler in the workers (a thread that takes every task's stack every 10 ms)
+            # profiler in the workers (a thread that takes every task's stack every 10 ms);
+            # and glibc's own malloc thresholds in the workers, not the trim threshold the
+            # nanny sets by default: that one fixes the mmap threshold too, so every array
+            # of a point is mapped, faulted in and given back afresh (about 490 page faults
+            # a point, 1.5x its time on this project's VM: `hil bench --only sweep`)
             with dask.config.set({"distributed.scheduler.worker-saturation": float("inf"),
-                                  "distributed.worker.profile.enabled": False}):
+                                  "distributed.worker.profile.enabled": False,
+                                  "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
                 try:
                     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host=LOOPBACK,
                                            dashboard_address=None, worker_dashboard_address=None,
@@ -194,8 +200,12 @@ def _on_dask(todo, engine: Engine, outcome: Outcome, add, started) -> None:
             # one worker first (on a cold numba cache it compiles, once, into the disk cache),
             # then the others (they load what it compiled)
             for group in (workers[:1], workers[1:]):
-                client.gather([client.submit(warm_up, todo[0], workers=[w], pure=False,
-                                             allow_other_workers=False) for w in group])
+                loading = [client.submit(warm_up, todo[0], workers=[w], pure=False,
+                                         allow_other_workers=False) for w in group]
+                load_writer()  # while the workers load
+                client.gather(loading)
+        else:
+            load_writer()
         started(t0)
         parts = chunks(todo, len(workers), todo[0]["bus"] is not None)
         futures = client.map(run_points, parts, pure=False)

@@ -60,6 +60,12 @@ def write_table(out: Path, rows: list[dict], params: list[str]) -> list[str]:
     return cols
 
 
+def load_writer() -> None:
+    """Import the parquet writer (pyarrow: about 0.2 s) now, at a sweep's start, rather
+    than at the first write of the table, after its last point."""
+    import pyarrow.parquet  # noqa: F401
+
+
 def _write_parquet(path: Path, rows: list[dict], cols: list[str]) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
