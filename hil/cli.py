@@ -67,6 +67,19 @@ def environment_error() -> str | None:
     return jit_setting_error() or setting_error() or rt_priority_setting()[1]
 
 
+def command_line() -> None:
+    """The `hil` process (the console script, `python -m hil`, a run's nodes): main(),
+    then the exit. The objects of the process are frozen out of the interpreter's last
+    garbage collections first: walking the hundred thousand objects numba and LLVM made
+    took 0.4-0.7 s of every exit here, the end of `hil run` and of each node it waits for
+    (files are closed by then; the OS takes back the memory)."""
+    import gc
+
+    code = main()
+    gc.freeze()
+    sys.exit(code)
+
+
 def main(argv=None) -> int:
     error = environment_error()
     if error:

@@ -9,7 +9,8 @@ a digest of every source file of `firmware/`, `plant/` and `hil/`, and of the DB
 DBC): any edit gives a fresh directory, an unchanged tree reuses its warm
 cache. The few newest directories are kept, older ones removed.
 
-Importing `hil` applies it (before numba compiles anything of the project); it is left
+Importing `hil` applies it (before numba compiles anything of the project) without
+importing numba (0.45 s: a command that compiles nothing does not pay for it); it is left
 alone when the user sets NUMBA_CACHE_DIR.
 """
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import sys
 from pathlib import Path
 
 _PACKAGES = ("firmware", "plant", "hil")
@@ -55,8 +57,8 @@ def configure() -> str | None:
             shutil.rmtree(old, ignore_errors=True)
     except OSError:
         return None
-    os.environ["NUMBA_CACHE_DIR"] = str(path)  # node processes inherit it
-    import numba
-
-    numba.config.CACHE_DIR = str(path)
+    os.environ["NUMBA_CACHE_DIR"] = str(path)  # numba reads it when imported; node processes inherit it
+    numba = sys.modules.get("numba")
+    if numba is not None:  # imported before hil: its config has been read already
+        numba.config.CACHE_DIR = str(path)
     return str(path)

@@ -113,7 +113,9 @@ def summary_plot(result, report: dict, path) -> None:
     s = plot_view(result.signals)
     sc = result.scenario
     mode = sc.section("reference")["mode"]
-    fig, axes = plt.subplots(4, 1, figsize=(10, 11), constrained_layout=True)
+    # fixed margins: the constrained layout's solver took 0.3 s of a 1.2 s figure
+    fig, axes = plt.subplots(4, 1, figsize=(10, 11))
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.05, top=0.95, hspace=0.28)
     fig.suptitle(f"{sc.name}: {sc.description}  [{result.transport}]", fontsize=10)
     t = s.get("t", np.zeros(0))
 

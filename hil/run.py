@@ -239,9 +239,13 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
             _start_process(plant_node, node_command("plant", scenario, spec, parts, ticks,
                                                     options.realtime, options.profile))
             # what the host compiles (on a cold cache: seconds), while the nodes start,
-            # not in the run's wall time: the trace's formatters, the DriveCommand packer
+            # not in the run's wall time: the trace's formatters, the DriveCommand packer;
+            # and what it imports only to end the run (matplotlib: 0.75 s after the last
+            # tick otherwise)
             trace_warm_up()
             host.command(0)
+            if options.plot:
+                import hil.plots  # noqa: F401
             _await_ready(fw_node, READY_TIMEOUT)
             _await_ready(plant_node, READY_TIMEOUT)
 

@@ -151,7 +151,7 @@ def execute(scenario, out: Path | None, *, in_process: bool = False, bus: str = 
             from hil.run import RunOptions, run_on_bus
 
             opts = RunOptions(bus=bus, realtime=realtime, timeout=timeout, progress=progress, say=say,
-                              trace=trace, record_every=record_every)
+                              plot=plot and out is not None, trace=trace, record_every=record_every)
             result, facts = run_on_bus(scenario, out, opts)
         if progress:  # the bar as the run ended: 100 % for a complete run
             progress(result.ticks, scenario.ticks, result.wall_time, final=True)
