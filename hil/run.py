@@ -19,6 +19,7 @@ the same way.
 """
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import shutil
@@ -245,7 +246,7 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
             trace_warm_up()
             host.command(0)
             if options.plot:
-                import hil.plots  # noqa: F401
+                importlib.import_module("hil.plots")
             _await_ready(fw_node, READY_TIMEOUT)
             _await_ready(plant_node, READY_TIMEOUT)
 

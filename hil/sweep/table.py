@@ -10,6 +10,7 @@ a missing value. sweep.parquet (pyarrow) is the table a rerun reads to skip done
 from __future__ import annotations
 
 import csv
+import importlib
 import math
 from pathlib import Path
 
@@ -63,7 +64,7 @@ def write_table(out: Path, rows: list[dict], params: list[str]) -> list[str]:
 def load_writer() -> None:
     """Import the parquet writer (pyarrow: about 0.2 s) now, at a sweep's start, rather
     than at the first write of the table, after its last point."""
-    import pyarrow.parquet  # noqa: F401
+    importlib.import_module("pyarrow.parquet")
 
 
 def _write_parquet(path: Path, rows: list[dict], cols: list[str]) -> None:
