@@ -177,12 +177,13 @@ def isr_cycles_of_run(result, run_frames=None) -> list[dict] | None:
 
 
 def run_frames_in_order(result, run_frames=None):
-    """The run's (can_id, payload) pairs in canonical order: `run_frames` (a bus run's,
-    read from its trace), or its frame log (in-process), or None."""
+    """The run's (can_id, payload) pairs in canonical order for a replay of its firmware:
+    `run_frames` (a bus run's, read from its frame logs or trace), or its frame log's
+    DriveCommands and PlantSamples (in-process), or None."""
     if run_frames is not None:
         return run_frames
     if result.frames is not None:
-        return ((can_id, payload) for _, can_id, payload in result.frames.rows())
+        return result.frames.pairs_of((frames.DRIVE_COMMAND_ID, frames.PLANT_SAMPLE_ID))
     return None
 
 

@@ -285,31 +285,18 @@ class _RecordingTick:
     `tick` [s]), snapshotting before each, then runs the real tick on the real memory, so
     the run itself is unchanged."""
 
-    def __init__(self, firmware, real_tick, tick: float, wanted: dict | None = None):
+    def __init__(self, firmware, real_tick, tick: float):
         self.firmware = firmware
         self.real_tick = real_tick
         self.divisors = firmware.divisors_for(tick)
         self.counters = np.zeros(len(firmware.isrs), dtype=np.int64)
         self.rows = [([], [], [], []) for _ in firmware.isrs]  # inputs, states, outputs, ticks
-        # None: every call; else ISR name -> the ticks whose calls to record (the others
-        # are not replayed: the run goes at the speed of its real tick in between)
-        self.wanted = None if wanted is None else {
-            i: set(wanted.get(spec.name, ())) for i, spec in enumerate(firmware.isrs)}
-        self.wanted_ticks = None if wanted is None else set().union(*self.wanted.values())
 
     def __call__(self, inputs, state, params, outputs, counters, timing, probe):
         k = int(inputs[0]["tick"])
-        if self.wanted_ticks is not None and k not in self.wanted_ticks:
-            self.real_tick(inputs, state, params, outputs, counters, timing, probe)
-            return
         shadow_in, shadow_state, shadow_out = inputs.copy(), state.copy(), outputs.copy()
         for i, (spec, divisor) in enumerate(zip(self.firmware.isrs, self.divisors)):
-            # every call in order (down-counters), or at chosen ticks the firmware's own
-            # rule (firmware.scheduler.resync: slow ISRs on ticks 0, divisor, 2 divisor...)
-            if not (due(self.counters, i, divisor) if self.wanted is None else k % divisor == 0):
-                continue
-            if self.wanted is not None and k not in self.wanted[i]:
-                spec.dispatcher(shadow_in, shadow_state, params, shadow_out)
+            if not due(self.counters, i, divisor):  # every call in order (down-counters)
                 continue
             ins, sts, outs, ticks = self.rows[i]
             ins.append(shadow_in[0].copy())
@@ -331,11 +318,8 @@ class _RecordingTick:
         return out
 
 
-def vectors_from_frames(scenario, frames_in_order, source: str = "frames",
-                        wanted: dict | None = None) -> dict[str, IsrVectors]:
-    """Every ISR call of `scenario`'s firmware fed with these frames, recorded per ISR
-    (or, with `wanted` {ISR name: ticks}, those calls only; the replay stops after the
-    last of them).
+def vectors_from_frames(scenario, frames_in_order, source: str = "frames") -> dict[str, IsrVectors]:
+    """Every ISR call of `scenario`'s firmware fed with these frames, recorded per ISR.
 
     `frames_in_order`: (can_id, payload) pairs in canonical order (a trace, a FrameLog).
     DriveCommands and PlantSamples go through the same FirmwareSide as in a run, so each
@@ -347,9 +331,8 @@ def vectors_from_frames(scenario, frames_in_order, source: str = "frames",
     cfg = scenario.section("firmware")
     firmware = firmware_for(cfg["name"])
     side = FirmwareSide(firmware, cfg, scenario.board_config)
-    recorder = _RecordingTick(firmware, side._tick, scenario.tick, wanted)
+    recorder = _RecordingTick(firmware, side._tick, scenario.tick)
     side._tick = recorder
-    last = None if wanted is None else max((max(t) for t in wanted.values() if len(t)), default=-1)
     samples = 0
     for can_id, payload in frames_in_order:
         if can_id == frames.DRIVE_COMMAND_ID:
@@ -357,8 +340,6 @@ def vectors_from_frames(scenario, frames_in_order, source: str = "frames",
         elif can_id == frames.PLANT_SAMPLE_ID:
             side.plant_sample(payload)
             samples += 1
-            if last is not None and side.last_tick >= last:
-                break
     if samples == 0:
         raise ValueError(f"{source}: no PlantSample frame (ID 0x{frames.PLANT_SAMPLE_ID:03X}) to take ISR inputs from")
     return recorder.vectors(source)

@@ -139,6 +139,42 @@ def test_over_budget_calls_that_re_run_within_budget_were_the_hosts():
     assert "over budget that the host interrupted: re-run" in line
 
 
+@pytest.mark.parametrize("compiled_step", [True, False])
+def test_the_recheck_replays_in_the_compiled_step_between_the_ticks_it_re_runs(monkeypatch, compiled_step):
+    """The replay of a recheck runs the ticks it does not re-run through the bus node's
+    compiled step and only the re-run ones through FirmwareSide.plant_sample; without a
+    compiled step for the firmware (FirmwareStep.unsupported) every tick goes through
+    plant_sample. Either way the calls made over budget by hand re-run within budget,
+    and the replay stops after the last of them."""
+    from hil.nodes.compiled_steps import FirmwareStep
+    from hil.nodes.firmware_side import FirmwareSide
+    from hil.overrun_check import recheck
+    from hil.report import run_frames_in_order
+
+    if not compiled_step:
+        monkeypatch.setattr(FirmwareStep, "unsupported",
+                            staticmethod(lambda side, newest_only=False: "not in this test"))
+    python_ticks = []
+    plant_sample = FirmwareSide.plant_sample
+
+    def counted(side, data):
+        k, sent = plant_sample(side, data)
+        python_ticks.append(k)
+        return k, sent
+
+    monkeypatch.setattr(FirmwareSide, "plant_sample", counted)
+    scenario = load_scenario("srm-loria", ["scenario.duration=0.05"])
+    result = run(scenario)
+    result.timing[:, T_OVERRUNS] = 0  # only the hand-made calls, at known ticks
+    python_ticks.clear()
+    for isr, k in ((0, 7), (0, 260), (1, 300)):
+        record_call(result.timing, isr, 250_000, k)
+    found = recheck(scenario, result.timing, result.isr_specs, run_frames_in_order(result))
+    assert [f["rerun_ticks"] for f in found] == [[7, 260], [300]]
+    assert [f["interrupted"] for f in found] == [2, 1] and [f["overruns"] for f in found] == [0, 0]
+    assert python_ticks == ([7, 260, 300] if compiled_step else list(range(301)))
+
+
 class FakeSide:
     def __init__(self):
         self.timing = new_timing([20_000, 200_000])

@@ -74,6 +74,13 @@ class FrameLog:
         for i in range(self.n):
             yield int(self.tick[i]), int(self.can_id[i]), bytes(self.data[i, :self.length[i]])
 
+    def pairs_of(self, can_ids) -> list[tuple[int, bytes]]:
+        """(can_id, payload bytes) of the frames with these CAN IDs, in order (the numpy
+        selection first: a replay of the firmware's input frames skips the rest unread)."""
+        sel = np.nonzero(np.isin(self.can_id[:self.n], list(can_ids)))[0]
+        data, lengths = self.data[sel], self.length[sel].tolist()
+        return [(c, data[j, :lengths[j]].tobytes()) for j, c in enumerate(self.can_id[sel].tolist())]
+
     def of_id(self, can_id: int):
         """(ticks, payloads[n, length]) of the frames with one CAN ID."""
         sel = np.nonzero(self.can_id[:self.n] == can_id)[0]
