@@ -22,21 +22,18 @@ firmware.scheduler.record_call), with the same work before the call (the protect
 path loads anyway; a loop timing an ISR passed to it as an argument is compiled afresh in
 every process (numba caches no function of a dispatcher argument), about 0.6 s.
 
-The PlantSamples in between go through the compiled step of the bus node
-(hil.nodes.compiled_steps.FirmwareStep, one call per frame, on the same FirmwareSide
-records), into a throwaway RowSink and SentFrames; those of the ticks re-run, and the
-DriveCommands, through the Python path (FirmwareSide.plant_sample, drive_command). A
-firmware the step cannot be bound to is replayed in Python throughout. The replay stops
-after the last tick to re-run.
+The frames in between run in one compiled call a stretch (hil.nodes.node_loops'
+firmware_replay, bound to the drive like the bus node's loops, on the same FirmwareSide
+records); from the PlantSample of a tick to re-run until that tick has run, through the
+Python path (FirmwareSide.plant_sample, drive_command). A firmware the loops cannot be
+bound to is replayed in Python throughout. The replay stops after the last tick to
+re-run: about 0.1 s for 16 calls spread over a 10 s run here.
 
 Why a re-run rather than the OS's counters read around each call: the interruptions of a
 virtual machine (steal time, the host's own interrupts) show in no counter of the guest,
 and a counter read (a system call) around every call would cost more than the call.
 """
 from __future__ import annotations
-
-import contextlib
-import tempfile
 
 import numpy as np
 
@@ -45,16 +42,17 @@ from firmware.scheduler import T_BUDGET, T_COUNT, T_OVERRUNS, T_SUM, new_timing,
 RERUNS = 5  # re-runs of each over-budget call; the fastest is its own cost
 
 
-def recheck(scenario, timing: np.ndarray, specs, frames_in_order) -> list[dict | None]:
+def recheck(scenario, timing: np.ndarray, specs, log) -> list[dict | None]:
     """For each ISR of the record, None if it had no overrun, else what its re-run found:
     `rerun_ticks`, `rerun_ns` (the fastest re-run of each recorded over-budget call),
     `interrupted` (re-ran within budget), `overruns` (re-ran over it, or not re-run).
 
-    `frames_in_order`: the run's (can_id, payload) pairs as its trace holds them."""
+    `log`: the run's frames in canonical order (a FrameLog: the firmware's inputs, or
+    every frame of the run)."""
     wanted = [set(overrun_ticks(row).tolist()) if row[T_OVERRUNS] > 0 else set() for row in timing]
     if not any(wanted):
         return [None] * len(specs)
-    fastest = replay_reruns(scenario, frames_in_order, wanted, timing[:, T_BUDGET])
+    fastest = replay_reruns(scenario, log, wanted, timing[:, T_BUDGET])
     out = []
     for row, ticks, found in zip(timing, wanted, fastest):
         if not ticks:
@@ -100,10 +98,16 @@ class _RerunningTick:
                     self.fastest[i][k] = min(ns, self.fastest[i].get(k, ns))
 
 
-def replay_reruns(scenario, frames_in_order, wanted: list[set], budgets) -> list[dict]:
-    """The firmware of `scenario` fed with the run's frames up to the last tick of
-    `wanted` (per ISR, the ticks of the calls to re-run), re-running those ticks
-    (_RerunningTick); per ISR, {tick: fastest re-run [ns]} of the calls reached."""
+def replay_reruns(scenario, log, wanted: list[set], budgets) -> list[dict]:
+    """The firmware of `scenario` fed with the frames of `log` (a FrameLog) up to the
+    last tick of `wanted` (per ISR, the ticks of the calls to re-run), re-running those
+    ticks (_RerunningTick); per ISR, {tick: fastest re-run [ns]} of the calls reached.
+
+    The stretches between them run in one compiled call each (node_loops'
+    firmware_replay, bound to the drive); from the PlantSample of a tick to re-run until
+    that tick has run, the frames go through the Python path. A sample that jumps onto
+    a tick to re-run over lost ones runs compiled, and that call, not re-run, stays an
+    overrun."""
     from hil.drives import firmware_for
     from hil.nodes.firmware_side import FirmwareSide
     from hil.wire import frames
@@ -111,45 +115,54 @@ def replay_reruns(scenario, frames_in_order, wanted: list[set], budgets) -> list
     cfg = scenario.section("firmware")
     side = FirmwareSide(firmware_for(cfg["name"]), cfg, scenario.board_config)
     rerunning = side._tick = _RerunningTick(side._tick, wanted, budgets)
-    ahead = iter(sorted(rerunning.ticks))
-    due = next(ahead)  # the next tick to re-run
-    with _compiled_step(side) as step:
-        for can_id, payload in frames_in_order:
+    replay = _compiled_replay(side)
+    n = log.n
+    ids, lengths, data = log.can_id[:n], log.length[:n], log.data[:n]
+    j = 0
+    for due in sorted(rerunning.ticks):
+        if side.last_tick >= due:  # passed over
+            continue
+        if replay is not None:
+            j = replay(ids, lengths, data, j, due)
+        while j < n and side.last_tick < due:
+            can_id = int(ids[j])
             if can_id == frames.DRIVE_COMMAND_ID:  # kept in the queue both paths read
-                side.drive_command(payload)
+                side.drive_command(data[j, :lengths[j]])
             elif can_id == frames.PLANT_SAMPLE_ID:
-                # the Python path once the next sample may run the tick to re-run: not
-                # side.next_tick of every sample, which costs half a step; a sample that
-                # jumps onto it over lost ones runs in the step, and the call, not
-                # re-run, stays an overrun
-                if step is None or side.last_tick + 1 >= due:
-                    side.plant_sample(payload)
-                else:
-                    step.step(can_id, payload)
-                while side.last_tick >= due:
-                    due = next(ahead, None)
-                    if due is None:
-                        return rerunning.fastest
+                side.plant_sample(data[j, :lengths[j]])
+            j += 1
+        if j == n:
+            break
     return rerunning.fastest
 
 
-@contextlib.contextmanager
-def _compiled_step(side):
-    """A FirmwareStep on `side` recording into a temporary directory (removed after),
-    or None if the side's firmware cannot run through one (FirmwareStep.unsupported)."""
-    from hil.nodes.bus_nodes import SentFrames
+def _compiled_replay(side):
+    """`replay(ids, lengths, data, first, until_tick) -> next index`: node_loops'
+    firmware_replay bound to `side`'s firmware, on `side`'s own records (so that it and
+    the Python path are one state); None if the firmware cannot be bound
+    (FirmwareStep.unsupported)."""
+    from hil.nodes import node_loops
+    from hil.nodes.binding import bind
+    from hil.nodes.bus_nodes import SENT_DTYPE
     from hil.nodes.compiled_steps import FirmwareStep
-    from hil.nodes.sink import RowSink
+    from hil.nodes.firmware_side import F_WAIT_COMMAND, F_WIDTH
 
     if FirmwareStep.unsupported(side) is not None:
-        yield None
-        return
-    with tempfile.TemporaryDirectory(prefix="hil-recheck-") as tmp:
-        sink, sent = RowSink(tmp, "firmware", side.firmware.probe_names), SentFrames(tmp, "firmware")
-        try:
-            # the replay's frames are the ones the firmware heard, in order: none is
-            # waited for, none superseded (the Python path's plant_sample runs each)
-            yield FirmwareStep(side, sink, sent, wait_command=False, latest_only=False)
-        finally:
-            sink.close()
-            sent.close()
+        return None
+    loops = bind(node_loops, node_loops.FIRMWARE_FUNCTIONS, {"firmware_tick": side.firmware.tick})
+    side.latest_only = False  # the frames the firmware heard, in order: none superseded,
+    side.link[F_WAIT_COMMAND] = 0  # none waited for
+    width = side.link[F_WIDTH] = len(side.firmware.probe_names)
+    sent = np.zeros(2, dtype=SENT_DTYPE)  # room for a tick's two sent frames
+    scratch = (np.zeros(64, dtype=np.uint8), np.zeros(64, dtype=np.uint8),  # held, rx
+               np.zeros(6, dtype=np.int32), np.zeros(4, dtype=np.int32),    # codes, gate
+               side.gate_buf, side.status_buf, np.zeros((1, width)),        # one row
+               sent["tick"], sent["can_id"], sent["length"], sent["data"])
+
+    def replay(ids, lengths, data, first, until_tick):
+        return int(loops.firmware_replay(
+            ids, lengths, data, first, until_tick, side.inputs, side.state, side.params,
+            side.outputs, side.counters, side.timing, side.probe, side.link, side.queue,
+            side.pend_data, side.pend_seq, *scratch))
+
+    return replay

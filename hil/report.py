@@ -158,47 +158,51 @@ def tracking_metrics(signals, mode: str) -> dict:
 
 def isr_cycles_of_run(result, run_frames=None) -> list[dict] | None:
     """Each ISR's cycles on the scenario's `timing.target` (hil.cycles.run), or None when the
-    scenario names no target. `run_frames`: the run's (can_id, payload) pairs in canonical
-    order, when `result` carries no FrameLog (a bus run: its trace)."""
+    scenario names no target. `run_frames`: the run's frames in canonical order (a
+    FrameLog: bus_run_frames), when `result` carries no FrameLog (a bus run)."""
     sc = result.scenario
     if not sc.section("timing").get("target"):
         return None
     from hil.cycles.run import run_cycles
 
-    frames_in_order = run_frames_in_order(result, run_frames)
-    if frames_in_order is None:
+    log = run_frame_log(result, run_frames)
+    if log is None:
         return [{"target": sc.section("timing")["target"], "calls": 0, "error": "no frames recorded"}
                 for _ in result.isr_specs]
     try:
-        return run_cycles(sc, frames_in_order, result.isr_specs)
+        return run_cycles(sc, log.pairs_of(FIRMWARE_INPUTS), result.isr_specs)
     except (ValueError, RuntimeError) as exc:  # nothing to replay, or an ISR it cannot count
         return [{"target": sc.section("timing")["target"], "calls": 0, "error": str(exc)}
                 for _ in result.isr_specs]
 
 
-def run_frames_in_order(result, run_frames=None):
-    """The run's (can_id, payload) pairs in canonical order for a replay of its firmware:
-    `run_frames` (a bus run's, read from its frame logs or trace), or its frame log's
-    DriveCommands and PlantSamples (in-process), or None."""
-    if run_frames is not None:
-        return run_frames
-    if result.frames is not None:
-        return result.frames.pairs_of((frames.DRIVE_COMMAND_ID, frames.PLANT_SAMPLE_ID))
-    return None
+FIRMWARE_INPUTS = (frames.DRIVE_COMMAND_ID, frames.PLANT_SAMPLE_ID)  # the frames a firmware hears
+
+
+def run_frame_log(result, run_frames=None):
+    """The run's frames in canonical order, for a replay of its firmware (a FrameLog):
+    `run_frames` (a bus run's, read from its frame logs or trace), or its own frame log
+    (in-process), or None."""
+    return run_frames if run_frames is not None else result.frames
 
 
 def bus_run_frames(out: Path):
-    """A bus run's DriveCommands and PlantSamples in canonical order, for a replay of its
-    firmware: from the senders' frame logs in OUT/.parts, else from trace.log, else None."""
+    """A bus run's DriveCommands and PlantSamples in canonical order (a FrameLog), for a
+    replay of its firmware: from the senders' frame logs in OUT/.parts, else from
+    trace.log, else None."""
     from hil.nodes.recorder import firmware_input_frames
+    from hil.nodes.result import FrameLog
     from hil.run import PARTS
 
-    pairs = firmware_input_frames(out / PARTS)
-    if pairs is None and (out / "trace.log").exists():
+    log = firmware_input_frames(out / PARTS)
+    if log is None and (out / "trace.log").exists():
         from hil.wire.trace import read_trace
 
-        pairs = [(m.arbitration_id, bytes(m.data)) for m in read_trace(out / "trace.log")]
-    return pairs
+        log = FrameLog(0, 1)
+        for m in read_trace(out / "trace.log"):
+            if m.arbitration_id in FIRMWARE_INPUTS:
+                log.add(0, m.arbitration_id, bytes(m.data))
+    return log
 
 
 def has_overruns(timing: np.ndarray) -> bool:
@@ -209,17 +213,17 @@ def has_overruns(timing: np.ndarray) -> bool:
 def rechecked_overruns(result, run_frames=None) -> list | None:
     """hil.overrun_check.recheck of a run's over-budget calls, if it had any and its
     frames are at hand (None otherwise: every call over budget then counts). Not for a
-    failed run: it ends as soon as its outputs are written, and the re-run's replay would
-    hold it up by up to a second or two."""
+    failed run: it ends as soon as its outputs are written (the re-run's replay takes
+    about 0.1 s, but seconds on a cold numba cache, where its loop compiles)."""
     timing = result.timing
     if result.error or not has_overruns(timing):
         return None
-    pairs = run_frames_in_order(result, run_frames)
-    if pairs is None:
+    log = run_frame_log(result, run_frames)
+    if log is None:
         return None
     from hil.overrun_check import recheck
 
-    return recheck(result.scenario, timing, result.isr_specs, pairs)
+    return recheck(result.scenario, timing, result.isr_specs, log)
 
 
 def build_report(result, facts: dict | None = None, run_frames=None) -> dict:

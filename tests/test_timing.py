@@ -102,11 +102,11 @@ def test_a_bus_run_is_rechecked_from_its_senders_frame_logs(tmp_path):
 
     scenario = load_scenario("srm-loria", ["scenario.duration=0.05"])
     result, facts = run_on_bus(scenario, tmp_path, RunOptions(bus="local", say=lambda *a: None))
-    pairs = firmware_input_frames(tmp_path / PARTS)
+    log = firmware_input_frames(tmp_path / PARTS)
     heard = (frames.DRIVE_COMMAND_ID, frames.PLANT_SAMPLE_ID)
     traced = [(m.arbitration_id, bytes(m.data)) for m in read_trace(tmp_path / "trace.log")
               if m.arbitration_id in heard]
-    assert pairs == traced and len(pairs) == 500 + 50
+    assert log.pairs_of(heard) == traced and len(log) == 500 + 50
     record_call(result.timing, 0, 250_000, 321)  # a preempted call, by hand
     s = write_outputs(result, tmp_path, facts, plot=False)["isr_timing"]["isrs"][0]
     assert 321 in s["reruns"]["ticks"] and s["interrupted"] >= 1
@@ -139,40 +139,50 @@ def test_over_budget_calls_that_re_run_within_budget_were_the_hosts():
     assert "over budget that the host interrupted: re-run" in line
 
 
-@pytest.mark.parametrize("compiled_step", [True, False])
-def test_the_recheck_replays_in_the_compiled_step_between_the_ticks_it_re_runs(monkeypatch, compiled_step):
-    """The replay of a recheck runs the ticks it does not re-run through the bus node's
-    compiled step and only the re-run ones through FirmwareSide.plant_sample; without a
-    compiled step for the firmware (FirmwareStep.unsupported) every tick goes through
-    plant_sample. Either way the calls made over budget by hand re-run within budget,
-    and the replay stops after the last of them."""
+def test_the_recheck_replays_compiled_between_the_ticks_it_re_runs(monkeypatch):
+    """The replay of a recheck runs the stretches between the ticks it re-runs in one
+    compiled call each, and only the re-run ticks through FirmwareSide.plant_sample;
+    without a compiled replay for the firmware (FirmwareStep.unsupported) every tick
+    goes through plant_sample. Each re-run tick finds the same input registers and
+    state both ways, the calls made over budget by hand re-run within budget, and the
+    replay stops after the last of them."""
     from hil.nodes.compiled_steps import FirmwareStep
     from hil.nodes.firmware_side import FirmwareSide
-    from hil.overrun_check import recheck
-    from hil.report import run_frames_in_order
+    from hil.overrun_check import _RerunningTick, recheck
 
-    if not compiled_step:
-        monkeypatch.setattr(FirmwareStep, "unsupported",
-                            staticmethod(lambda side, newest_only=False: "not in this test"))
-    python_ticks = []
-    plant_sample = FirmwareSide.plant_sample
+    python_ticks, found_at = [], {}
+    plant_sample, rerun = FirmwareSide.plant_sample, _RerunningTick.rerun
 
     def counted(side, data):
         k, sent = plant_sample(side, data)
         python_ticks.append(k)
         return k, sent
 
+    def seen(self, k, inputs, state, *rest):
+        found_at.setdefault(k, []).append((inputs.copy(), state.copy()))
+        rerun(self, k, inputs, state, *rest)
+
     monkeypatch.setattr(FirmwareSide, "plant_sample", counted)
+    monkeypatch.setattr(_RerunningTick, "rerun", seen)
     scenario = load_scenario("srm-loria", ["scenario.duration=0.05"])
     result = run(scenario)
     result.timing[:, T_OVERRUNS] = 0  # only the hand-made calls, at known ticks
-    python_ticks.clear()
     for isr, k in ((0, 7), (0, 260), (1, 300)):
         record_call(result.timing, isr, 250_000, k)
-    found = recheck(scenario, result.timing, result.isr_specs, run_frames_in_order(result))
-    assert [f["rerun_ticks"] for f in found] == [[7, 260], [300]]
-    assert [f["interrupted"] for f in found] == [2, 1] and [f["overruns"] for f in found] == [0, 0]
-    assert python_ticks == ([7, 260, 300] if compiled_step else list(range(301)))
+    for compiled in (True, False):
+        if not compiled:
+            monkeypatch.setattr(FirmwareStep, "unsupported",
+                                staticmethod(lambda side, newest_only=False: "not in this test"))
+        python_ticks.clear()
+        found = recheck(scenario, result.timing, result.isr_specs, result.frames)
+        assert [f["rerun_ticks"] for f in found] == [[7, 260], [300]]
+        assert [f["interrupted"] for f in found] == [2, 1] and [f["overruns"] for f in found] == [0, 0]
+        assert python_ticks == ([7, 260, 300] if compiled else list(range(301)))
+    assert sorted(found_at) == [7, 260, 300]
+    for pair in found_at.values():
+        for a, b in zip(*pair):  # field by field (an aligned record's padding is not state)
+            for name in a.dtype.names:
+                assert a[name].tobytes() == b[name].tobytes(), name
 
 
 class FakeSide:

@@ -6,6 +6,7 @@ or motor kernels (hil.nodes.binding) and numba compiles; `firmware_tick`,
 
     firmware_step   one received frame, as firmware_loop handles it through FirmwareSide
     firmware_run    firmware_loop with its datagram I/O compiled too
+    firmware_replay firmware_step over recorded frames (a re-run of a run's firmware)
     plant_sample    PlantSide's sampling without faults: sensors at t_k, PlantSample(k)
     plant_advance   PlantSide's integration without faults, the tick's row
     plant_run       plant_loop with its datagram I/O compiled too
@@ -291,7 +292,38 @@ def firmware_run(io, rxbuf, txbuf, peer_fds, accepts, generation,
             return R_TICK
 
 
-FIRMWARE_FUNCTIONS = ("firmware_step", "firmware_run")
+def firmware_replay(can_ids, lengths, data, first, until_tick,
+                    inputs, state, params, outputs, counters, timing, probe,
+                    link, queue, pend_data, pend_seq, held, rx, codes, gate, gate_buf, status_buf,
+                    rows, sent_ticks, sent_ids, sent_lengths, sent_data):
+    """firmware_step over recorded frames (`can_ids`, `lengths`, `data[n, :]`) from index
+    `first`, up to the first PlantSample that would run tick `until_tick` or later: its
+    index (or the number of frames, if none). A replay of what a firmware heard: its
+    answers are not sent, its rows and sent frames not kept (`rows` needs one row,
+    the sent-frame records two)."""
+    n_frames = can_ids.shape[0]
+    for j in range(first, n_frames):
+        can_id = can_ids[j]
+        if can_id == PLANT_SAMPLE_ID and link[F_LAST_TICK] + 1 >= until_tick:
+            return j
+        n = lengths[j]
+        link[F_ROW_N] = 0
+        link[F_SENT_N] = 0
+        out = firmware_step(can_id, data[j, :n], n, inputs, state, params, outputs, counters,
+                            timing, probe, link, queue, pend_data, pend_seq, held, rx, codes,
+                            gate, gate_buf, status_buf, rows, sent_ticks, sent_ids,
+                            sent_lengths, sent_data)
+        if out == GAP:  # ticks that ran elsewhere (the caller's Python path): no rows to fill
+            link[F_ROWS] = link[F_GAP_TO]
+            link[F_ROW_N] = 0
+            firmware_step(can_id, data[j, :n], n, inputs, state, params, outputs, counters,
+                          timing, probe, link, queue, pend_data, pend_seq, held, rx, codes,
+                          gate, gate_buf, status_buf, rows, sent_ticks, sent_ids,
+                          sent_lengths, sent_data)
+    return n_frames
+
+
+FIRMWARE_FUNCTIONS = ("firmware_step", "firmware_run", "firmware_replay")
 
 # ---------------------------------------------------------------------------------------
 # the plant node (bound to a motor's kernels)

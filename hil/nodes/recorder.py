@@ -294,24 +294,16 @@ def merge_trace(parts, trace, roles=("host", "plant", "firmware")) -> dict:
     return merger.counts
 
 
-class _Pairs:
-    """A TraceMerger's sink that keeps the frames as (can_id, payload bytes) pairs."""
-
-    def __init__(self):
-        self.pairs = []
-
-    def record_ticks(self, _ticks, can_ids, lengths, data) -> None:
-        self.pairs.extend((int(i), bytes(d[:n])) for i, n, d in zip(can_ids, lengths, data))
-
-
-def firmware_input_frames(parts) -> list[tuple[int, bytes]] | None:
+def firmware_input_frames(parts):
     """The frames the firmware of a bus run heard (the host's DriveCommands and the
-    plant's PlantSamples) as (can_id, payload) pairs in canonical order, merged from their
-    frame logs in `parts` (numpy, not a trace reader: a second or more less at the end of
-    a run); None when a log is missing (a failed run frees their room)."""
+    plant's PlantSamples) in canonical order, merged from their frame logs in `parts`
+    into a FrameLog (numpy, not a trace reader: a second or more less at the end of a
+    run); None when a log is missing (a failed run frees their room)."""
+    from hil.nodes.result import FrameLog
+
     roles = ("host", "plant")
     if not all((Path(parts) / f"{role}.frames").exists() for role in roles):
         return None
-    sink = _Pairs()
-    merge_trace(parts, sink, roles)
-    return sink.pairs
+    log = FrameLog(0, 1)
+    merge_trace(parts, log, roles)
+    return log

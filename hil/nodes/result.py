@@ -74,6 +74,18 @@ class FrameLog:
         for i in range(self.n):
             yield int(self.tick[i]), int(self.can_id[i]), bytes(self.data[i, :self.length[i]])
 
+    def record_ticks(self, ticks, can_ids, lengths, data) -> None:
+        """Append frames given as arrays (a TraceMerger's sink: hil.nodes.recorder)."""
+        m = len(ticks)
+        while self.n + m > len(self.tick):
+            self._grow()
+        i, width = self.n, min(data.shape[1], MAX_FRAME)
+        self.tick[i:i + m] = ticks
+        self.can_id[i:i + m] = can_ids
+        self.length[i:i + m] = lengths
+        self.data[i:i + m, :width] = data[:, :width]
+        self.n = i + m
+
     def pairs_of(self, can_ids) -> list[tuple[int, bytes]]:
         """(can_id, payload bytes) of the frames with these CAN IDs, in order (the numpy
         selection first: a replay of the firmware's input frames skips the rest unread)."""
