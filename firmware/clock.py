@@ -2,11 +2,11 @@
 
 ISR timing is measured inside compiled code (the tick loops), where `time.perf_counter_ns`
 is not available. `monotonic_ns()` is an LLVM intrinsic with two sources, chosen once per
-process at import (`clock_source()` says which):
+process by `calibrate()`, before the first figure is timed (`clock_source()` says which):
 
 - "tsc": the CPU's time-stamp counter (`llvm.readcyclecounter`, i.e. rdtsc, not
   serialising: a read may move by a few instructions) scaled to nanoseconds with a factor
-  calibrated at import against CLOCK_MONOTONIC (about 5 ms, the best-bracketed of several
+  calibrated against CLOCK_MONOTONIC (about 5 ms, the best-bracketed of several
   pairs). 12.5 ns a read here (min 8 ns), against 20 ns for clock_gettime; `hil bench`
   prints it. Used on x86-64 Linux when the CPU
   declares an invariant TSC (`constant_tsc` and `nonstop_tsc`: the same rate on every
@@ -25,6 +25,7 @@ matter for durations of nanoseconds to seconds.
 import ctypes
 import os
 import platform
+import threading
 import time
 import warnings
 
@@ -153,8 +154,27 @@ def _invariant_tsc() -> bool:
     return False
 
 
-def _calibrate() -> None:
-    """Choose the source and, for the TSC, measure its rate against CLOCK_MONOTONIC."""
+def calibrate() -> None:
+    """Choose the source and, for the TSC, measure its rate against CLOCK_MONOTONIC: once
+    per process, before the first figure is timed (firmware.scheduler.new_timing, the
+    measurements of hil.timing, `clock_source`). Not at import: it is the process's first
+    compiled call, which starts numba's compiler (half a second), and a process that
+    only loads a scenario (the host of a bus run, before it starts its nodes) times
+    nothing. Until then `monotonic_ns` reads clock_gettime."""
+    global _calibrated
+    if _calibrated:
+        return
+    with _calibrating:
+        if not _calibrated:
+            _measure()
+            _calibrated = True
+
+
+_calibrated = False
+_calibrating = threading.Lock()  # the nodes of a run on the virtual bus are threads
+
+
+def _measure() -> None:
     _CALIBRATION[0] = 0
     error = setting_error()
     if error:
@@ -176,15 +196,15 @@ def _calibrate() -> None:
 
 def clock_source() -> str:
     """"tsc" or "clock_gettime": what `monotonic_ns` reads in this process."""
+    calibrate()
     return SOURCES[_CALIBRATION[0]]
 
 
 def tsc_ns_per_tick() -> float:
     """[ns] the calibrated TSC period (0.0 when the source is clock_gettime)."""
+    calibrate()
     if _CALIBRATION[0] != 1:
         return 0.0
     return ctypes.cast(ctypes.pointer(ctypes.c_int64(_CALIBRATION[3])),
                        ctypes.POINTER(ctypes.c_double))[0]
 
-
-_calibrate()

@@ -44,7 +44,7 @@ import math
 import numpy as np
 from numba import njit
 
-from firmware.clock import monotonic_ns  # noqa: F401  (re-exported for tick functions)
+from firmware.clock import calibrate, monotonic_ns  # noqa: F401  (monotonic_ns re-exported for tick functions)
 
 SLOW_LOOP_PERIOD = 1e-3  # [s] the slow loops (speed, position) and the host's DriveCommand: 1 kHz
 DECLARED_TICK = 100e-6   # [s] the fast ISRs' declared period (10 kHz PWM)
@@ -86,6 +86,7 @@ def new_timing(budgets_ns, cold_calls: int = 0) -> np.ndarray:
     `cold_calls` calls each are cold (a run's record: COLD_CALLS)."""
     if not 0 <= cold_calls <= MAX_COLD_CALLS:
         raise ValueError(f"cold_calls must be 0 to {MAX_COLD_CALLS}, got {cold_calls!r}")
+    calibrate()  # the clock that will fill the record
     timing = np.zeros((len(budgets_ns), TIMING_WIDTH), dtype=np.int64)
     timing[:, T_MIN] = np.iinfo(np.int64).max
     timing[:, T_BUDGET] = np.asarray(budgets_ns, dtype=np.int64)

@@ -35,15 +35,8 @@ import numpy as np
 from hil.bus.transport import open_bus, release_bus_spec, resolve_bus_spec
 from hil.errors import NodeError, WriteError
 from hil.faults import FaultPlan
-from hil.live_outputs import LiveOutputs
-from hil.nodes.bus_nodes import SentFrames
-from hil.nodes.host import HostSide
-from hil.nodes.recorder import host_filters, host_loop, pace_for
-from hil.nodes.result import RunResult
 from hil.out_dir import write_failure
 from hil.stop_signals import PARENT_ENV, as_stopped, signal_name
-from hil.wire.trace import TraceWriter
-from hil.wire.trace import warm_up as trace_warm_up
 
 PARTS = ".parts"  # the nodes' own recordings inside the output directory
 READY_TIMEOUT = 600.0  # [s] a node's start-up, numba compilation included: on a cold cache and a
@@ -196,7 +189,7 @@ def _await_ready(node: _Node, timeout: float) -> None:
     raise NodeError(f"{node.name} node failed to start: {cause}")
 
 
-def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]:
+def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple:
     """Run `scenario` on a bus; returns (result, facts). The result is also returned on
     failure (with `.error` set, `facts["run"]["failure"]` saying what failed, how and
     when) holding everything recorded up to it."""
@@ -210,15 +203,35 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
     options.say(f"bus: {description}")
     spec = str(concrete)
     ticks = scenario.ticks
-    host = HostSide(scenario.section("reference"), scenario.duration, scenario.slow_divisor)
     fw_node, plant_node = _Node("firmware"), _Node("plant")
     nodes = (fw_node, plant_node)
+    if concrete.transport != "virtual":
+        # the node processes first, then the host's own machinery (imports of a second
+        # and more, numba's start-up among them): the three start side by side; neither
+        # node sends before the host's first DriveCommand, which comes only once both listen
+        _start_process(fw_node, node_command("firmware", scenario, spec, parts, ticks,
+                                             options.realtime, options.profile))
+        _start_process(plant_node, node_command("plant", scenario, spec, parts, ticks,
+                                                options.realtime, options.profile))
+    try:
+        from hil.live_outputs import LiveOutputs
+        from hil.nodes.host import HostSide
+        from hil.nodes.recorder import HostFrames, host_filters, host_loop, pace_for
+        from hil.wire.trace import TraceWriter
+        from hil.wire.trace import warm_up as trace_warm_up
+
+        host = HostSide(scenario.section("reference"), scenario.duration, scenario.slow_divisor)
+        own = HostFrames(parts, "host")  # the host's DriveCommands, for the trace
+        trace = TraceWriter(out, ts=scenario.tick, **options.trace)
+        live = LiveOutputs(parts, trace, scenario, host, every=options.record_every)
+    except BaseException:
+        for node in nodes:
+            node.stop()
+        release_bus_spec(concrete)
+        raise
     bus = None
     error = failure = None
     stats = None
-    own = _OwnFrames(parts, "host")  # the host's DriveCommands, for the trace
-    trace = TraceWriter(out, ts=scenario.tick, **options.trace)
-    live = LiveOutputs(parts, trace, scenario, host, every=options.record_every)
     wall = None  # [s] the run's wall time
     wall0 = time.perf_counter()
     try:
@@ -232,13 +245,6 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple[RunResult, dict]
             _start_threads(scenario, bus_spec=spec, parts=parts, ticks=ticks, options=options,
                            fw_node=fw_node, plant_node=plant_node)
         else:
-            # both start at once (their imports and numba cache loads overlap on the two
-            # cores); neither sends before the host's first DriveCommand, which comes only
-            # once both listen
-            _start_process(fw_node, node_command("firmware", scenario, spec, parts, ticks,
-                                                 options.realtime, options.profile))
-            _start_process(plant_node, node_command("plant", scenario, spec, parts, ticks,
-                                                    options.realtime, options.profile))
             # what the host compiles (on a cold cache: seconds), while the nodes start,
             # not in the run's wall time: the trace's formatters, the DriveCommand packer;
             # and what it imports only to end the run (matplotlib: 0.75 s after the last
@@ -343,14 +349,6 @@ def remove_parts(out_dir) -> None:
     shutil.rmtree(Path(out_dir) / PARTS, ignore_errors=True)
 
 
-class _OwnFrames(SentFrames):
-    """The host's own frames (DriveCommands), streamed to PARTS/host.frames like the
-    nodes' (host_loop records through `record`): the host's memory stays flat."""
-
-    def record(self, tick, can_id, data) -> None:
-        self.add(tick, can_id, data)
-
-
 def _join(node: _Node, timeout: float) -> None:
     if node.proc is not None:
         try:
@@ -389,6 +387,7 @@ def collect(scenario, parts: Path, signals, live, error, wall, spec, stats, real
     `signals` the ColumnStore the live outputs wrote; the facts say which ticks each
     output covers (`run.coverage`) and, for a failed run, `run.failure`."""
     from hil.drives import firmware_for
+    from hil.nodes.result import RunResult
 
     firmware = firmware_for(scenario.section("firmware")["name"])
     timing_path = parts / "firmware.timing.npy"

@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit
 
 from firmware import board
-from firmware.clock import monotonic_ns
+from firmware.clock import calibrate, monotonic_ns
 from firmware.scheduler import (COLD_CALLS, N_BINS, T_BUDGET, T_COUNT, T_HIST, T_MAX, T_MIN,
                                 T_OVERRUNS, T_SUM, T_WORST_TICK, bin_lower_ns, bin_of,
                                 cold_durations, due, new_timing)
@@ -124,6 +124,7 @@ def _back_to_back(n):
 
 def clock_overhead_ns(n: int = 20000) -> dict:
     """What one measurement adds to a call's figure: two back-to-back clock reads [ns]."""
+    calibrate()
     mean, best = _back_to_back(n)
     return {"mean_ns": float(mean), "min_ns": float(best)}
 
@@ -498,6 +499,7 @@ def measure_isr(isr, vectors, state, params, outputs=None, *, repeats: int = 5, 
     `state`, `params`, `outputs`: the (1,) records it runs on (outputs default to fresh
     ones); a recorded sequence restores its own state before each call, a synthetic one
     restarts from `state` at each pass. Nothing is allocated per call."""
+    calibrate()
     spec = isr_spec_of(isr, period, budget)
     vectors, outputs = checked_records(f"measure {spec.name}", vectors, state, params, outputs)
     if repeats < 1 or warmup < 0:

@@ -125,9 +125,7 @@ def execute(scenario, out: Path | None, *, in_process: bool = False, bus: str = 
     import numpy as np
 
     from hil.errors import WriteError
-    from hil.live_outputs import ColumnStore
     from hil.out_dir import hold, write_failure
-    from hil.report import build_report, write_outputs
     from hil.run import remove_parts
     from hil.stop_signals import answered
 
@@ -153,6 +151,10 @@ def execute(scenario, out: Path | None, *, in_process: bool = False, bus: str = 
             opts = RunOptions(bus=bus, realtime=realtime, timeout=timeout, progress=progress, say=say,
                               plot=plot and out is not None, trace=trace, record_every=record_every)
             result, facts = run_on_bus(scenario, out, opts)
+        from hil.live_outputs import ColumnStore
+        from hil.report import build_report, write_outputs  # after the run: a bus run's
+        # nodes start first (hil.run.run_on_bus)
+
         if progress:  # the bar as the run ended: 100 % for a complete run
             progress(result.ticks, scenario.ticks, result.wall_time, final=True)
             sys.stderr.write("\n")

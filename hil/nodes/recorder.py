@@ -30,7 +30,7 @@ import numpy as np
 
 from hil.errors import NodeError
 from hil.faults import MAX_DELAY_TICKS, FrameFaults
-from hil.nodes.bus_nodes import SENT_DTYPE, FrameIO
+from hil.nodes.bus_nodes import SENT_DTYPE, FrameIO, SentFrames
 from hil.nodes.sink import Tail
 from hil.nodes import rules
 from hil.nodes.host import HostSide
@@ -170,6 +170,14 @@ def host_loop(bus: can.BusABC, host: HostSide, ticks: int, trace, *,
         flush(1 << 62)
         stats.wall_time = time.perf_counter() - wall0
     return stats
+
+
+class HostFrames(SentFrames):
+    """The host's own frames (DriveCommands), streamed to PARTS/host.frames like the
+    nodes' (host_loop records through `record`): the host's memory stays flat."""
+
+    def record(self, tick, can_id, data) -> None:
+        self.add(tick, can_id, data)
 
 
 def pace_for(plan) -> str:
