@@ -201,7 +201,7 @@ def bus_run_frames(out: Path):
         log = FrameLog(0, 1)
         for m in read_trace(out / "trace.log"):
             if m.arbitration_id in FIRMWARE_INPUTS:
-                log.add(0, m.arbitration_id, bytes(m.data))
+                log.add(0, m.arbitration_id, np.frombuffer(bytes(m.data), dtype=np.uint8))
     return log
 
 
@@ -210,14 +210,20 @@ def has_overruns(timing: np.ndarray) -> bool:
     return timing.ndim == 2 and timing.shape[1] > T_OVERRUNS and bool(timing[:, T_OVERRUNS].any())
 
 
+def rechecked(result) -> bool:
+    """Whether a run's over-budget calls are re-run (rechecked_overruns): it had some, and
+    it did not fail."""
+    return not result.error and has_overruns(result.timing)
+
+
 def rechecked_overruns(result, run_frames=None) -> list | None:
     """hil.overrun_check.recheck of a run's over-budget calls, if it had any and its
     frames are at hand (None otherwise: every call over budget then counts). Not for a
     failed run: it ends as soon as its outputs are written (the re-run's replay takes
     about 0.1 s, but seconds on a cold numba cache, where its loop compiles)."""
-    timing = result.timing
-    if result.error or not has_overruns(timing):
+    if not rechecked(result):
         return None
+    timing = result.timing
     log = run_frame_log(result, run_frames)
     if log is None:
         return None
@@ -311,7 +317,7 @@ def write_outputs(result, out_dir, facts: dict | None = None, plot: bool = True)
     facts = facts if facts is not None else {}
     run_frames = None
     if result.frames is None and (result.scenario.section("timing").get("target")
-                                  or has_overruns(result.timing)):
+                                  or rechecked(result)):
         run_frames = bus_run_frames(out)
 
     def write_report() -> dict:
