@@ -196,6 +196,43 @@ def _pid_alive(socket_name: str) -> bool:
     return True
 
 
+EXITING_WAIT_S = 1.0  # [s] at most, for the sockets of a process on its way out to close
+
+
+def _answers(path: str, name: str) -> bool:
+    """True if the node socket at `path` (named `name`) is a live node's; a dead one's
+    (connect() refused) is removed. A process whose main thread has exited (state Z,
+    the others still ending: a host killed with SIGKILL, whose kernel sends its nodes
+    their SIGTERM as soon as the thread that started them is gone) still holds its
+    sockets open for a moment: it is waited for, up to EXITING_WAIT_S."""
+    deadline = time.monotonic() + EXITING_WAIT_S
+    while True:
+        probe = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        try:
+            probe.connect(path)
+        except ConnectionRefusedError:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(path)
+            return False
+        except FileNotFoundError:
+            return False
+        finally:
+            probe.close()
+        if not _exiting(name.split("-", 1)[0]) or time.monotonic() > deadline:
+            return True
+        time.sleep(0.01)
+
+
+def _exiting(pid: str) -> bool:
+    """True if process `pid`'s main thread has exited (/proc: zombie or dead)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            state = f.read().rsplit(b")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state in (b"Z", b"X")
+
+
 def _remove_channel_if_dead(directory: str) -> bool:
     """Remove a channel with no live node (the caller holds its lock). True if removed.
 
@@ -204,17 +241,8 @@ def _remove_channel_if_dead(directory: str) -> bool:
     with os.scandir(directory) as entries:
         names = [e.name for e in entries if e.name.endswith(SOCKET_SUFFIX)]
     for name in names:
-        probe = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        try:
-            probe.connect(os.path.join(directory, name))
+        if _answers(os.path.join(directory, name), name):
             return False  # a live node remains
-        except ConnectionRefusedError:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(os.path.join(directory, name))
-        except FileNotFoundError:
-            pass
-        finally:
-            probe.close()
     with os.scandir(directory) as entries:
         leftovers = [e.name for e in entries if e.name.endswith(FILTERS_SUFFIX)]
     for name in leftovers + [GENERATION_NAME, LOCK_NAME]:
