@@ -191,23 +191,24 @@ def bench_recording(repeats: int, duration: float) -> dict:
 
 # Runs `hil run` in this very process, with two facts recorded on the side: the absolute
 # time of the first tick (the host's first PlantSample) and the peak resident memory of
-# this process (the host; each node reports its own in run.nodes.ROLE.peak_rss_mb).
+# this process (the host; each node reports its own in run.nodes.ROLE.peak_rss_mb). The
+# host loop's module is loaded before the run to be wrapped (hil.run loads it after it
+# has started its nodes): about 0.3 s more before the nodes start than `hil run` takes.
 _WRAPPER = r"""
 import json, sys, time
-import hil.run
+import hil.nodes.recorder as recorder
 from hil.cli import main
-bus_run = sys.modules["hil.run"]  # the module: the attribute hil.run is hil.api.run
-from hil.nodes.node_main import peak_rss_mb
 first = {}
-original = bus_run.host_loop
+original = recorder.host_loop
 def host_loop(*args, **kwargs):
     start = time.time()
     stats = original(*args, **kwargs)
     if stats.first_tick_wall is not None:
         first["t"] = start + stats.first_tick_wall
     return stats
-bus_run.host_loop = host_loop
+recorder.host_loop = host_loop
 rc = main(sys.argv[1:])
+from hil.nodes.node_main import peak_rss_mb
 print("BENCH " + json.dumps({"rc": rc, "first_tick_time": first.get("t"),
       "host_rss_mb": peak_rss_mb()}))
 """
