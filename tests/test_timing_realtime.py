@@ -54,10 +54,13 @@ def test_slow_isr_overruns_and_missed_gate_commands_are_reported(tmp_path):
     # each real-time node says how it was scheduled (SCHED_FIFO where the system allows it)
     for role in ("plant", "firmware"):
         assert report["run"]["nodes"][role]["scheduling"].startswith(("SCHED_FIFO", "SCHED_OTHER"))
-    # the default policy counts them all, from the first slow tick on
+    # the default policy counts them all, from the first slow tick on: every call over
+    # budget as it happens (a call the host interrupted too; the report's re-run tells
+    # those apart afterwards: over_budget = overruns + interrupted)
     policy = timing["overrun_policy"]
     assert policy["policy"] == "count" and policy["stopped_at_tick"] is None
-    assert policy["overruns_counted"]["test.slow_current"] == slow["overruns"]
+    assert policy["overruns_counted"]["test.slow_current"] == slow["over_budget"]
+    assert slow["over_budget"] == slow["overruns"] + slow["interrupted"]
     assert policy["first_counted_tick"] <= slow_firmware.SLOW_FIRST
     # the summary line of hil run names the ISR with its overruns
     assert f"overruns {slow['overruns']}" in proc.stdout and "test.slow_current" in proc.stdout
