@@ -138,31 +138,26 @@ def replay_reruns(scenario, log, wanted: list[set], budgets) -> list[dict]:
 
 def _compiled_replay(side):
     """`replay(ids, lengths, data, first, until_tick) -> next index`: node_loops'
-    firmware_replay bound to `side`'s firmware, on `side`'s own records (so that it and
-    the Python path are one state); None if the firmware cannot be bound
-    (FirmwareStep.unsupported)."""
-    from hil.nodes import node_loops
-    from hil.nodes.binding import bind
+    firmware_replay over recorded frames (a FrameLog's arrays) on `side`'s own records,
+    so that it and the Python path are one state; its rows and sent frames are not
+    kept. None if the firmware cannot run through a step (FirmwareStep.unsupported).
+    The frames are the ones the firmware heard, in order: none waited for, none
+    superseded."""
     from hil.nodes.bus_nodes import SENT_DTYPE
-    from hil.nodes.compiled_steps import FirmwareStep
-    from hil.nodes.firmware_side import F_WAIT_COMMAND, F_WIDTH
+    from hil.nodes.compiled_steps import FirmwareStep, firmware_loops, step_records
 
     if FirmwareStep.unsupported(side) is not None:
         return None
-    loops = bind(node_loops, node_loops.FIRMWARE_FUNCTIONS, {"firmware_tick": side.firmware.tick})
-    side.latest_only = False  # the frames the firmware heard, in order: none superseded,
-    side.link[F_WAIT_COMMAND] = 0  # none waited for
-    width = side.link[F_WIDTH] = len(side.firmware.probe_names)
+    width = len(side.firmware.probe_names)
+    loops = firmware_loops(side, width, wait_command=False, latest_only=False)
     sent = np.zeros(2, dtype=SENT_DTYPE)  # room for a tick's two sent frames
-    scratch = (np.zeros(64, dtype=np.uint8), np.zeros(64, dtype=np.uint8),  # held, rx
-               np.zeros(6, dtype=np.int32), np.zeros(4, dtype=np.int32),    # codes, gate
-               side.gate_buf, side.status_buf, np.zeros((1, width)),        # one row
-               sent["tick"], sent["can_id"], sent["length"], sent["data"])
+    tail = (*step_records(), side.gate_buf, side.status_buf, np.zeros((1, width)),  # one row
+            sent["tick"], sent["can_id"], sent["length"], sent["data"])
 
-    def replay(ids, lengths, data, first, until_tick):
+    def replay(ids, lengths, data, first, until_tick) -> int:
         return int(loops.firmware_replay(
             ids, lengths, data, first, until_tick, side.inputs, side.state, side.params,
             side.outputs, side.counters, side.timing, side.probe, side.link, side.queue,
-            side.pend_data, side.pend_seq, *scratch))
+            side.pend_data, side.pend_seq, *tail))
 
     return replay

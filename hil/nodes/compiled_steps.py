@@ -23,6 +23,10 @@ and the step are one state:
 Rows go straight into the node's RowSink buffer, sent frames into its SentFrames
 records. They cover a run without fault injection (`FirmwareStep.unsupported`,
 `PlantStep.unsupported` say why not otherwise): the fault plan acts on frames in Python.
+
+`firmware_loops` and `step_records` are what a FirmwareStep binds and allocates; the
+re-run of a run's over-budget calls (hil.overrun_check) drives node_loops'
+firmware_replay with them.
 """
 from __future__ import annotations
 
@@ -117,18 +121,12 @@ class FirmwareStep(_Recording):
         return None
 
     def __init__(self, side: FirmwareSide, sink, sent, *, wait_command: bool, latest_only: bool):
-        loops = bind(node_loops, node_loops.FIRMWARE_FUNCTIONS, {"firmware_tick": side.firmware.tick})
+        loops = firmware_loops(side, len(sink.columns), wait_command=wait_command,
+                                latest_only=latest_only)
         self._compiled, self.native_run = loops.firmware_step, loops.firmware_run
         self.side = side
-        side.latest_only = latest_only
-        link = side.link
-        link[F_WAIT_COMMAND] = int(wait_command)
-        link[F_WIDTH] = len(sink.columns)
-        self.held = np.zeros(64, dtype=np.uint8)
-        self.rx = np.zeros(64, dtype=np.uint8)
-        self._codes = np.zeros(6, dtype=np.int32)
-        self._gate = np.zeros(4, dtype=np.int32)
-        super().__init__(sink, sent, link, F_ROW_N, F_SENT_N)
+        self.held, self.rx, self._codes, self._gate = step_records()
+        super().__init__(sink, sent, side.link, F_ROW_N, F_SENT_N)
 
     def step(self, can_id: int, data) -> int:
         """Handle one received frame (see node_loops.firmware_step); NOTHING, RAN[|STATUS], OTHER.
@@ -179,6 +177,23 @@ class FirmwareStep(_Recording):
     @property
     def last_tick(self) -> int:
         return self.side.last_tick
+
+
+def firmware_loops(side: FirmwareSide, width: int, *, wait_command: bool, latest_only: bool):
+    """node_loops' firmware functions bound to `side`'s firmware, its link record set for
+    them: whether a 1 kHz sample waits for its DriveCommand, whether only the newest
+    command kept is latched, and the probe row's `width`."""
+    side.latest_only = latest_only
+    side.link[F_WAIT_COMMAND] = int(wait_command)
+    side.link[F_WIDTH] = width
+    return bind(node_loops, node_loops.FIRMWARE_FUNCTIONS, {"firmware_tick": side.firmware.tick})
+
+
+def step_records() -> tuple:
+    """A firmware step's own records: the held sample, the received frame, the CRC codes,
+    the gate command."""
+    return (np.zeros(64, dtype=np.uint8), np.zeros(64, dtype=np.uint8),
+            np.zeros(6, dtype=np.int32), np.zeros(4, dtype=np.int32))
 
 
 class PlantStep(_Recording):
