@@ -400,7 +400,7 @@ def check_firmware_node(trace: Trace, scenario, tolerances: Tolerances | None = 
                         bus: str = "local", timeout: float = 10.0) -> ReplayResult:
     """check_firmware against a separate `hil firmware` process on `bus` (lock-step)."""
     from hil.bus.transport import open_bus, resolve_bus_spec
-    from hil.run import READY_TIMEOUT, _await_ready, _Node, _start_process, node_command
+    from hil.run import READY_TIMEOUT, _await_ready, _Node, adopt_processes, launch_processes, node_args
 
     if scenario.path is None:
         raise ScenarioError("closed-loop replay needs a scenario file or name for the node: give --scenario")
@@ -414,8 +414,11 @@ def check_firmware_node(trace: Trace, scenario, tolerances: Tolerances | None = 
     node = _Node("firmware")
     with tempfile.TemporaryDirectory(prefix="hil-replay-") as parts:
         the_bus, _ = open_bus(spec)
+        launch = None
         try:
-            _start_process(node, node_command("firmware", scenario, spec, Path(parts), n_ticks, False))
+            launch = launch_processes(scenario, {node: node_args("firmware", scenario, spec, Path(parts),
+                                                                 n_ticks, False)})
+            adopt_processes(launch, [node])
             _await_ready(node, READY_TIMEOUT)
             result = _feed(trace, _BusTarget(the_bus, node, timeout, scenario.slow_divisor), tolerances, "firmware node")
             try:
@@ -423,6 +426,8 @@ def check_firmware_node(trace: Trace, scenario, tolerances: Tolerances | None = 
             except subprocess.TimeoutExpired:
                 pass
         finally:
+            if launch is not None:
+                node.proc = launch.abandon().get(node.name)  # the process, if it was taken
             node.stop()
             the_bus.shutdown()
     return result

@@ -13,9 +13,10 @@ A node that dies is noticed within 0.1 s (`watch`); the other node is stopped wi
 SIGTERM, which it answers by leaving its recordings (its frames, ISR timing and counters
 up to its last tick, hil.stop_signals) and the bus; the run ends with a NodeError naming
 the node and how it died, and `run.failure` in the facts says which node, how (signal,
-exit code, the last line of its error) and at which tick. The nodes are started with
-HIL_PARENT_PID: if the host itself is killed they get SIGTERM from the kernel and end
-the same way.
+exit code, the last line of its error) and at which tick. The node processes are forked
+from one launcher process that has loaded the drive's kernels (hil.node_launcher) and
+then are the host's children; if the host itself is killed they get SIGTERM from the
+kernel and end the same way.
 """
 from __future__ import annotations
 
@@ -24,7 +25,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -35,8 +35,10 @@ import numpy as np
 from hil.bus.transport import open_bus, release_bus_spec, resolve_bus_spec
 from hil.errors import NodeError, WriteError
 from hil.faults import FaultPlan
+from hil.node_launcher import NodeLauncher
+from hil.node_launcher import launcher as node_launcher
 from hil.out_dir import write_failure
-from hil.stop_signals import PARENT_ENV, as_stopped, signal_name
+from hil.stop_signals import as_stopped, signal_name
 
 PARTS = ".parts"  # the nodes' own recordings inside the output directory
 READY_TIMEOUT = 600.0  # [s] a node's start-up, numba compilation included: on a cold cache and a
@@ -62,7 +64,7 @@ class _Node:
 
     def __init__(self, name):
         self.name = name
-        self.proc: subprocess.Popen | None = None
+        self.proc = None  # its process (hil.node_launcher.AdoptedProcess: Popen's interface)
         self.thread: threading.Thread | None = None
         self.error: str | None = None
         self.stderr_head = b""  # what the node wrote to stderr while the host waited for it
@@ -141,25 +143,37 @@ class _Node:
                     pass
 
 
-def node_command(role: str, scenario, bus_spec: str, parts: Path, ticks: int,
-                 realtime: bool, profile: bool = False) -> list[str]:
-    cmd = [sys.executable, "-m", "hil", role, str(scenario.path or scenario.name),
-           "--bus", bus_spec, "--parts", str(parts), "--ticks", str(ticks), "--ready-line"]
+def node_args(role: str, scenario, bus_spec: str, parts: Path, ticks: int,
+              realtime: bool, profile: bool = False) -> list[str]:
+    """The `hil ROLE ...` arguments of a node process of `scenario`."""
+    args = [role, str(scenario.path or scenario.name), "--bus", bus_spec, "--parts", str(parts),
+            "--ticks", str(ticks), "--ready-line"]
     for o in scenario.overrides:
-        cmd += ["--set", o]
+        args += ["--set", o]
     if realtime:
-        cmd.append("--realtime")
+        args.append("--realtime")
     if profile:
-        cmd.append("--profile")
-    return cmd
+        args.append("--profile")
+    return args
 
 
-def _start_process(node: _Node, cmd: list[str]) -> None:
-    # its own session (a Ctrl-C of the terminal reaches the host only, which stops the
-    # nodes itself); HIL_PARENT_PID: it stops by itself if the host dies (hil.stop_signals)
-    env = dict(os.environ, **{PARENT_ENV: str(os.getpid())})
-    node.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                 stderr=subprocess.PIPE, start_new_session=True, env=env)
+def launch_processes(scenario, nodes: dict) -> NodeLauncher:
+    """Ask the node launcher (hil.node_launcher: the prestarted one, if any) for one
+    process per node, `_Node -> its hil arguments`; `adopt_processes` takes them."""
+    launch = node_launcher()
+    try:
+        launch.launch(scenario, {node.name: args for node, args in nodes.items()})
+    except BaseException:
+        launch.close()
+        raise
+    return launch
+
+
+def adopt_processes(launch: NodeLauncher, nodes, timeout: float = READY_TIMEOUT) -> None:
+    """Each node's process (`_Node.proc`), once the launcher has forked them."""
+    procs = launch.adopt(timeout)
+    for node in nodes:
+        node.proc = procs[node.name]
 
 
 def _await_ready(node: _Node, timeout: float) -> None:
@@ -205,14 +219,14 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple:
     ticks = scenario.ticks
     fw_node, plant_node = _Node("firmware"), _Node("plant")
     nodes = (fw_node, plant_node)
+    launch = None
     if concrete.transport != "virtual":
-        # the node processes first, then the host's own machinery (imports of a second
-        # and more, numba's start-up among them): the three start side by side; neither
-        # node sends before the host's first DriveCommand, which comes only once both listen
-        _start_process(fw_node, node_command("firmware", scenario, spec, parts, ticks,
-                                             options.realtime, options.profile))
-        _start_process(plant_node, node_command("plant", scenario, spec, parts, ticks,
-                                                options.realtime, options.profile))
+        # the node processes first, then the host's own machinery: the launcher loads the
+        # kernels and forks the nodes while the host loads its own; neither node sends
+        # before the host's first DriveCommand, which comes only once both listen
+        launch = launch_processes(scenario, {
+            node: node_args(node.name, scenario, spec, parts, ticks, options.realtime, options.profile)
+            for node in nodes})
     try:
         from hil.live_outputs import LiveOutputs
         from hil.nodes.host import HostSide
@@ -225,6 +239,7 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple:
         trace = TraceWriter(out, ts=scenario.tick, **options.trace)
         live = LiveOutputs(parts, trace, scenario, host, every=options.record_every)
     except BaseException:
+        _take_processes(launch, nodes)
         for node in nodes:
             node.stop()
         release_bus_spec(concrete)
@@ -253,6 +268,7 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple:
             host.command(0)
             if options.plot:
                 importlib.import_module("hil.plots")
+            adopt_processes(launch, nodes)
             _await_ready(fw_node, READY_TIMEOUT)
             _await_ready(plant_node, READY_TIMEOUT)
 
@@ -297,6 +313,7 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple:
     finally:
         finish0 = time.perf_counter()
         try:
+            _take_processes(launch, nodes)  # a run that failed before it took them
             for node in nodes:  # SIGTERM: a node leaves its recordings, then the bus
                 node.ask_to_stop()
             for node in nodes:
@@ -347,6 +364,14 @@ def remove_parts(out_dir) -> None:
     """Remove the nodes' raw recordings (OUT/.parts) once the outputs are written: a run
     leaves its documented outputs only."""
     shutil.rmtree(Path(out_dir) / PARTS, ignore_errors=True)
+
+
+def _take_processes(launch: NodeLauncher | None, nodes) -> None:
+    """The node processes of a run that ends, taken (to be stopped) if it had not yet."""
+    if launch is not None:
+        procs = launch.abandon()
+        for node in nodes:
+            node.proc = procs.get(node.name, node.proc)
 
 
 def _join(node: _Node, timeout: float) -> None:

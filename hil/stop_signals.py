@@ -119,18 +119,23 @@ def stop_on_signals(signals=STOP_SIGNALS):
         _deferred.clear()
 
 
+def prctl(option: int, arg: int | bytes) -> int:
+    """Linux prctl(option, arg): 0 on success, -1 where refused or not Linux."""
+    try:
+        # the process's own symbols, libc's among them (find_library would run ldconfig)
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(option, arg, 0, 0, 0))
+    except (OSError, AttributeError):
+        return -1
+
+
 def exit_with_parent() -> bool:
     """In a node started by `hil run`: SIGTERM when the parent dies (PR_SET_PDEATHSIG),
     and at once if it already has. True if the parent is watched so."""
     parent = os.environ.get(PARENT_ENV)
     if not parent or not parent.isdigit():
         return False
-    try:
-        # the process's own symbols, libc's among them (find_library would run ldconfig)
-        libc = ctypes.CDLL(None, use_errno=True)
-        if libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
-            return False
-    except (OSError, AttributeError):
+    if prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM)) != 0:
         return False
     if os.getppid() != int(parent):  # it died before the prctl: nobody will signal us
         os.kill(os.getpid(), signal.SIGTERM)

@@ -34,7 +34,8 @@ def run_command(duration=LONG, *extra):
 
 
 def children(pid: int) -> dict[int, str]:
-    """pid -> command line of the processes whose parent is `pid`."""
+    """pid -> name of the processes whose parent is `pid` (a node names itself `hil firmware`
+    or `hil plant`, /proc/PID/comm)."""
     out = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -43,7 +44,7 @@ def children(pid: int) -> dict[int, str]:
             stat = (d / "stat").read_text()
             ppid = int(stat.rsplit(")", 1)[1].split()[1])
             if ppid == pid:
-                out[int(d.name)] = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+                out[int(d.name)] = (d / "comm").read_text().strip()
         except (OSError, IndexError, ValueError):
             continue
     return out
@@ -133,7 +134,7 @@ def isr_calls(report) -> dict:
 @pytest.mark.parametrize("role", ["plant", "firmware"])
 def test_a_killed_node_ends_the_run_within_2_s_and_the_survivor_keeps_its_records(tmp_path, role, when):
     proc, out, nodes = start_run(tmp_path, rows=1 if when == "early" else LATE)
-    victim = next(pid for pid, cmd in nodes.items() if f" {role} " in cmd)
+    victim = next(pid for pid, name in nodes.items() if name == f"hil {role}")
     t0 = time.monotonic()
     os.kill(victim, signal.SIGKILL)
     stderr = wait(proc)

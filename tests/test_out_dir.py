@@ -158,7 +158,7 @@ def test_second_run_into_the_same_out_is_refused(tmp_path, warm):
     out = tmp_path / "out"
     env = dict(os.environ, HIL_CAN_DIR=str(tmp_path / "can-a"))
     first = subprocess.Popen([sys.executable, "-m", "hil", "run", "--bus", "local", "--no-plot",
-                              "--no-progress", "--set", "scenario.duration=1", "--out", str(out)],
+                              "--no-progress", "--set", "scenario.duration=5", "--out", str(out)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         deadline = time.monotonic() + 120
@@ -179,7 +179,7 @@ def test_second_run_into_the_same_out_is_refused(tmp_path, warm):
             first.communicate()
     assert first.returncode == 0, stderr
     report = json.loads((out / "report.json").read_text())
-    assert report["run"]["outcome"] == "completed" and report["run"]["ticks"] == 10_000
+    assert report["run"]["outcome"] == "completed" and report["run"]["ticks"] == 50_000
     assert sorted(p.name for p in out.iterdir()) == OUTPUTS  # no .parts, no lock file
     assert left_by(first.pid) == []
     # one after the other into the same directory, as before

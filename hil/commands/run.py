@@ -176,6 +176,10 @@ def execute(scenario, out: Path | None, *, in_process: bool = False, bus: str = 
 
 
 def handle(args) -> int:
+    if not args.in_process and not (args.bus or "").startswith("virtual"):
+        from hil.node_launcher import prestart
+
+        prestart()  # the nodes' launcher gets ready while this process loads numba and the scenario
     from hil.errors import ScenarioError
     from hil.run import exit_code
     from hil.faults import fault_override
