@@ -16,11 +16,21 @@ from hil import numba_cache as _numba_cache
 
 _numba_cache.configure()
 
-from hil.python_can import import_can as _import_can  # noqa: E402
+from hil.python_can import hide_asammdf_from_can as _hide_asammdf_from_can  # noqa: E402
 
-_import_can()  # without asammdf (pandas, pyarrow) until an .mf4 needs it: hil.python_can
+_hide_asammdf_from_can()  # python-can without asammdf (pandas, pyarrow) until an .mf4 needs it
 
-from hil.api import Run, load_scenario, run, scenarios  # noqa: E402
+_API = ("Run", "load_scenario", "run", "scenarios")
+
+
+def __getattr__(name):
+    """The API's names, imported with hil.api (numpy, python-can) when first used: `import
+    hil` itself is light, and a `hil run` starts its nodes' launcher before anything heavy."""
+    if name in _API:
+        from hil import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'hil' has no attribute {name!r}")
 
 
 class _Package(_types.ModuleType):
@@ -35,4 +45,4 @@ class _Package(_types.ModuleType):
 
 _sys.modules[__name__].__class__ = _Package
 
-__all__ = ["Run", "load_scenario", "run", "scenarios"]
+__all__ = list(_API)

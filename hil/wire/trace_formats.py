@@ -23,10 +23,6 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from pathlib import Path
 
-import can
-from can.io.generic import TextIOMessageWriter
-from can.util import channel2int
-
 from hil.python_can import mf4_support
 
 # suffix -> (format name, carries CAN FD frames)
@@ -79,6 +75,8 @@ def check_channel(channel) -> None:
 
 def channel_number(channel: str) -> int:
     """python-can's 0-based channel number of a channel name (0 without digits)."""
+    from can.util import channel2int
+
     number = channel2int(channel)
     return number if number is not None else 0
 
@@ -94,33 +92,39 @@ def require_package(path) -> None:
             raise ValueError(f"trace file {path}: .mf4 needs asammdf ({MF4_EXTRA})") from None
 
 
-class _ASCWriter(can.ASCWriter):
+def _asc_writer(path, channel: int):
     """python-can's ASCWriter with its "date" line at the first frame's time (local
     time, as python-can reads and writes ASC dates), not the wall clock's. Relies on
     ASCWriter's `header_written`, `last_timestamp`, `started` and
-    `_format_header_datetime` (python-can 4.x, pinned < 5 in pyproject)."""
+    `_format_header_datetime` (python-can 4.x, pinned < 5 in pyproject). python-can is
+    imported here, not with the module: `hil run`'s arguments (RUN_FORMATS) come from it."""
+    import can
+    from can.io.generic import TextIOMessageWriter
 
-    def __init__(self, path, channel: int):
-        TextIOMessageWriter.__init__(self, path, mode="w")
-        self.channel = channel
-        self.header_written = False
-        self.last_timestamp = 0.0
-        self.started = 0.0
+    class ASCWriter(can.ASCWriter):
+        def __init__(self, path, channel: int):
+            TextIOMessageWriter.__init__(self, path, mode="w")
+            self.channel = channel
+            self.header_written = False
+            self.last_timestamp = 0.0
+            self.started = 0.0
 
-    def _date(self, timestamp: float) -> None:
-        date = self._format_header_datetime(datetime.fromtimestamp(timestamp))
-        self.file.write(f"date {date}\nbase hex  timestamps absolute\ninternal events logged\n")
+        def _date(self, timestamp: float) -> None:
+            date = self._format_header_datetime(datetime.fromtimestamp(timestamp))
+            self.file.write(f"date {date}\nbase hex  timestamps absolute\ninternal events logged\n")
 
-    def log_event(self, message: str, timestamp: float | None = None) -> None:
-        if not self.header_written:
-            self._date(timestamp or 0.0)
-        super().log_event(message, timestamp)
+        def log_event(self, message: str, timestamp: float | None = None) -> None:
+            if not self.header_written:
+                self._date(timestamp or 0.0)
+            super().log_event(message, timestamp)
 
-    def stop(self) -> None:
-        if not self.header_written and not self.file.closed:
-            self._date(0.0)  # an empty trace: a header without frames
-            self.log_event("Start of measurement", 0.0)
-        super().stop()
+        def stop(self) -> None:
+            if not self.header_written and not self.file.closed:
+                self._date(0.0)  # an empty trace: a header without frames
+                self.log_event("Start of measurement", 0.0)
+            super().stop()
+
+    return ASCWriter(path, channel)
 
 
 def _mf4_writer(path, start: float):
@@ -137,10 +141,12 @@ def _mf4_writer(path, start: float):
 def open_writer(path, channel: str, start: float):
     """A python-can writer for a .asc, .mf4, .csv or .trc `path`, its header at
     `start` [s] (the first frame's time)."""
+    import can
+
     suffix = suffix_of(path)
     require_package(path)
     if suffix == ".asc":
-        return _ASCWriter(path, channel=channel_number(channel) + 1)
+        return _asc_writer(path, channel_number(channel) + 1)
     if suffix == ".mf4":
         return _mf4_writer(path, start)
     if suffix == ".csv":
