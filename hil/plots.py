@@ -7,6 +7,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 CURRENTS = (("i_a", "i_b", "i_c"), ("i_d", "i_q"))
@@ -170,6 +171,11 @@ def summary_plot(result, report: dict, path) -> None:
             ax.axvline(isr["p99_ns"] / 1e3, color=color, ls=":", lw=0.8)  # its p99
     ax.set_xscale("log")
     ax.set_yscale("log")
+    # decades only, labelled in plain numbers: the minor ticks and the mathtext labels of
+    # a log axis took 0.3 s of the figure's 0.9 s
+    ax.minorticks_off()
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _pos: f"{v:g}"))
     overhead = report["isr_timing"].get("measurement_overhead") or {}
     ax.set_xlabel("ISR execution time on the host [us] (dashed: budget, dotted: p99; "
                   f"clock read {overhead.get('mean_ns', float('nan')):.0f} ns included)")
