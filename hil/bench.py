@@ -21,6 +21,9 @@ local bus, over SocketCAN where the kernel has it; warm and cold numba caches), 
                    real-time figure: the deadlines a 10 kHz loop whose work cost nothing
                    would miss here, on one core and across the bus run's two
     first_tick     `hil run` start -> first tick [s], warm and cold numba cache
+    whole_run      `hil run --set scenario.duration=10` as a user runs it (summary.png and
+                   every output): the process's time beyond its ticks, before the first tick
+                   and after the last (`hil bench --only whole_run`: this row alone)
     memory         peak resident memory [MB] of the host and of the largest node, short
                    and long run (growth with run length)
     breakdown      per tick of a bus run [us], per node: receive, decode, ISR, encode, send,
@@ -51,6 +54,8 @@ TARGET_BATCH_SWITCHING = 100.0   # [x real time] in-process, switching converter
 TARGET_BUS_LOCKSTEP = 3.0        # [x real time] separate processes, local bus, 10 kHz
 TARGET_MISSED = 0.001            # missed-deadline fraction of a 1.0x --realtime run
 TARGET_FIRST_TICK = 3.0          # [s] `hil run` to the first tick, warm numba cache
+TARGET_WHOLE_RUN_BEYOND = 2.5    # [s] a 10 s `hil run`'s process beyond its ticks: start and end
+WHOLE_RUN_DURATION = 10.0        # [s] simulated
 TARGET_RECORDING_COST = 0.20     # fraction of the batch real-time factor
 
 TARGET_SCENARIOS = ("srm-loria", "synrm-speed-step")
@@ -189,37 +194,23 @@ def bench_recording(repeats: int, duration: float) -> dict:
 # ---------------------------------------------------------------------------------------
 # `hil run` in a subprocess: bus runs, first tick, memory
 
-# Runs `hil run` in this very process, with two facts recorded on the side: the absolute
-# time of the first tick (the host's first PlantSample) and the peak resident memory of
-# this process (the host; each node reports its own in run.nodes.ROLE.peak_rss_mb). The
-# host loop's module is loaded before the run to be wrapped (hil.run loads it after it
-# has started its nodes): about 0.3 s more before the nodes start than `hil run` takes.
+# Runs `hil run` in this very process, and prints the peak resident memory of this
+# process (the host; each node reports its own in run.nodes.ROLE.peak_rss_mb) after it.
 _WRAPPER = r"""
-import json, sys, time
-import hil.nodes.recorder as recorder
+import json, sys
 from hil.cli import main
-first = {}
-original = recorder.host_loop
-def host_loop(*args, **kwargs):
-    start = time.time()
-    stats = original(*args, **kwargs)
-    if stats.first_tick_wall is not None:
-        first["t"] = start + stats.first_tick_wall
-    return stats
-recorder.host_loop = host_loop
 rc = main(sys.argv[1:])
 from hil.nodes.node_main import peak_rss_mb
-print("BENCH " + json.dumps({"rc": rc, "first_tick_time": first.get("t"),
-      "host_rss_mb": peak_rss_mb()}))
+print("BENCH " + json.dumps({"rc": rc, "host_rss_mb": peak_rss_mb()}))
 """
 
 
 def hil_run(scenario: str, overrides, *, bus: str = "local", realtime: bool = False,
-            env: dict | None = None, timeout: float = 600.0) -> dict:
+            env: dict | None = None, timeout: float = 600.0, plot: bool = False) -> dict:
     """Run `hil run` in a fresh process; its report's run facts plus the wrapper's."""
     with tempfile.TemporaryDirectory(prefix="hil-bench-") as out:
         cmd = [sys.executable, "-c", _WRAPPER, "run", scenario, "--bus", bus, "--out", out,
-               "--no-plot", "--no-progress"]
+               "--no-progress"] + ([] if plot else ["--no-plot"])
         for o in overrides:
             cmd += ["--set", o]
         if realtime:
@@ -238,7 +229,7 @@ def hil_run(scenario: str, overrides, *, bus: str = "local", realtime: bool = Fa
         report = json.loads((Path(out) / "report.json").read_text())
     run = report["run"]
     plant = run.get("nodes", {}).get("plant", {})
-    first = facts.get("first_tick_time")
+    first = run.get("first_tick_time")  # [s] Unix time of the first PlantSample
     return {
         "ticks": run["ticks"], "simulated_s": run["simulated_time"],
         "host_wall_s": run["wall_time"], "plant_wall_s": plant.get("wall_time"),
@@ -373,6 +364,25 @@ def bench_first_tick(cold: bool, repeats: int = 3) -> dict:
             env = {"NUMBA_CACHE_DIR": cache, "HIL_CACHE_DIR": cache}
             out["cold_s"] = hil_run(*args, env=env)["first_tick_s"]
     return out
+
+
+def bench_whole_run(repeats: int = 3, duration: float = WHOLE_RUN_DURATION) -> dict:
+    """`hil run srm-loria --set scenario.duration=D` with all its outputs, summary.png
+    included, from its process's start to its end, after one warming run (a first run
+    whose over-budget calls are re-run compiles the re-run's replay): its time beyond its
+    ticks (`beyond_s`, the median of `repeats` runs), split into before the first tick
+    (`start_s`) and after the last (`end_s`)."""
+    overrides = [f"scenario.duration={duration}"]
+    hil_run("srm-loria", overrides, plot=True)
+    runs = []
+    for _ in range(repeats):
+        r = hil_run("srm-loria", overrides, plot=True)
+        beyond = r["process_s"] - r["host_wall_s"]
+        runs.append({"process_s": r["process_s"], "ticks_s": r["host_wall_s"], "beyond_s": beyond,
+                     "start_s": r["first_tick_s"], "end_s": beyond - r["first_tick_s"]})
+    middle = sorted(runs, key=lambda r: r["beyond_s"])[len(runs) // 2]
+    return {"scenario": "srm-loria", "duration_s": duration, "beyond_s": middle["beyond_s"],
+            "start_s": middle["start_s"], "end_s": middle["end_s"], "runs": runs}
 
 
 def bench_memory(short: float, long: float) -> dict:
@@ -553,6 +563,8 @@ def run_bench(*, quick: bool = False, cold: bool = True, say=lambda line: None) 
     res["jitter"] = bench_jitter(0.05 if quick else 10.0)  # a core: as long as the --realtime run
     say("start-up: first tick (warm" + (", cold" if cold else "") + ")")
     res["first_tick"] = bench_first_tick(cold, 1 if quick else 3)
+    say("start to end: a whole hil run")
+    res["whole_run"] = _whole_run_row(quick)
     say("memory")
     res["memory"] = bench_memory(0.05 if quick else 1.0, 0.2 if quick else 4.0)
     say("sweep: local Dask cluster against one worker")
@@ -567,15 +579,24 @@ def _sweep_row(quick: bool) -> dict:
                        ["scenario.duration=0.05"] if quick else [], rounds=1 if quick else SWEEP_ROUNDS)
 
 
-def run_sweep_bench(*, quick: bool = False, say=lambda line: None) -> dict:
-    """The sweep row alone (`hil bench --only sweep`) with its targets, as run_bench
-    gives it."""
+def _whole_run_row(quick: bool) -> dict:
+    return bench_whole_run(1, 0.05) if quick else bench_whole_run()
+
+
+def run_only(row: str, *, quick: bool = False, say=lambda line: None) -> dict:
+    """One row of the benchmark alone, "sweep" or "whole_run" (`hil bench --only ROW`),
+    with its targets, as run_bench gives it."""
     t_start = time.perf_counter()
-    res: dict = {"quick": quick, "only": "sweep",
+    res: dict = {"quick": quick, "only": row,
                  "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0]}}
-    say("sweep: local Dask cluster against one worker")
-    res["sweep"] = _sweep_row(quick)
-    res["checks"] = sweep_checks(res["sweep"])
+    if row == "sweep":
+        say("sweep: local Dask cluster against one worker")
+        res["sweep"] = _sweep_row(quick)
+        res["checks"] = sweep_checks(res["sweep"])
+    else:
+        say("start to end: a whole hil run")
+        res["whole_run"] = _whole_run_row(quick)
+        res["checks"] = whole_run_checks(res["whole_run"])
     res["bench_wall_s"] = time.perf_counter() - t_start
     return res
 
@@ -598,6 +619,7 @@ def checks(res: dict) -> list[dict]:
         check(f"lock-step local bus {name} [x]", r["realtime_factor"], TARGET_BUS_LOCKSTEP, True)
     check("--realtime missed deadlines [fraction]", res["realtime"]["missed_fraction"], TARGET_MISSED, False)
     check("hil run to first tick, warm [s]", res["first_tick"]["warm_s"], TARGET_FIRST_TICK, False)
+    out.extend(whole_run_checks(res["whole_run"]))
     check("node memory growth, long vs short run [MB]", res["memory"]["node_growth_mb"], 5.0, False)
     for name, r in res["recording"].items():
         check(f"recording cost {name} [fraction]", r["cost"], TARGET_RECORDING_COST, False)
@@ -615,6 +637,21 @@ def sweep_checks(sweep: dict) -> list[dict]:
                  TARGET_SWEEP_SPEEDUP, True),
                 ("sweep per-point overhead, one worker [fraction]", sweep["one_worker"]["overhead"],
                  TARGET_SWEEP_OVERHEAD, False))]
+
+
+def whole_run_checks(whole: dict) -> list[dict]:
+    """The whole run's target: the process's time beyond its ticks."""
+    value = whole["beyond_s"]
+    return [{"target": "hil run start and end, beyond its ticks [s]", "value": value,
+             "limit": TARGET_WHOLE_RUN_BEYOND, "direction": "<=", "met": value <= TARGET_WHOLE_RUN_BEYOND}]
+
+
+def format_whole_run(w: dict) -> list[str]:
+    """The whole run's row of the table, line by line."""
+    runs = "; ".join(f"{r['process_s']:.2f} s for {r['ticks_s']:.2f} s of ticks" for r in w["runs"])
+    return [f"hil run {w['scenario']} --set scenario.duration={w['duration_s']:g}, summary.png included: "
+            f"{w['beyond_s']:.2f} s beyond its ticks (median: start {w['start_s']:.2f} s, "
+            f"end {w['end_s']:.2f} s); runs: {runs}"]
 
 
 def format_sweep(w: dict) -> list[str]:
@@ -642,11 +679,11 @@ def format_sweep(w: dict) -> list[str]:
 def format_table(res: dict) -> str:
     lines = []
     add = lines.append
-    if res.get("only") == "sweep":
-        add(f"hil bench --only sweep ({'quick' if res['quick'] else 'full'}; {res['machine']['cpus']} "
+    if res.get("only"):
+        add(f"hil bench --only {res['only']} ({'quick' if res['quick'] else 'full'}; {res['machine']['cpus']} "
             f"CPUs, Python {res['machine']['python']}; {res['bench_wall_s']:.0f} s)")
         add("")
-        lines.extend(format_sweep(res["sweep"]))
+        lines.extend(format_sweep(res["sweep"]) if res["only"] == "sweep" else format_whole_run(res["whole_run"]))
         _format_checks(res, add)
         return "\n".join(lines)
     add(f"hil bench ({'quick' if res['quick'] else 'full'}; {res['machine']['cpus']} CPUs, "
@@ -708,6 +745,7 @@ def format_table(res: dict) -> str:
     f = res["first_tick"]
     cold = "not measured" if f["cold_s"] is None else f"{f['cold_s']:.2f} s"
     add(f"hil run -> first tick: warm {f['warm_s']:.2f} s, cold numba cache {cold}")
+    lines.extend(format_whole_run(res["whole_run"]))
     m = res["memory"]
     add(f"peak resident memory [MB], {m['short_s']:g} s / {m['long_s']:g} s run: node "
         f"{m['node_mb'][0]:.0f} / {m['node_mb'][1]:.0f}, host {m['host_mb'][0]:.0f} / {m['host_mb'][1]:.0f} "
@@ -781,6 +819,15 @@ def closing_note(res: dict) -> str:
                          "the scheduler's, not the code's (two spinning nodes on two cores "
                          "answer within microseconds; a third busy process puts one of them "
                          "behind it).")
+        elif t.startswith("hil run start and end"):
+            w = res["whole_run"]
+            notes.append(f"{t}: {c['value']:.2f} s (median of {len(w['runs'])}): {w['start_s']:.2f} s "
+                         f"before the first tick, {w['end_s']:.2f} s after the last. Before: the "
+                         "host and the nodes' launcher each import numpy, python-can, numba and the "
+                         "drive and start numba (its first compiled call; with scipy installed, "
+                         "numba imports scipy.linalg then), then the launcher loads the kernels and "
+                         "forks the nodes. After: the nodes' last records, the trace's last merge, "
+                         "the re-run of over-budget calls, summary.png (most of it) and report.json.")
         elif t.startswith("--realtime"):
             per_tick = res["breakdown"]["plant"]["total"]
             why = (f"the lock-step exchange itself takes {per_tick:.0f} us per tick, more than "

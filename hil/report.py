@@ -39,6 +39,7 @@ UNITS = (
     ("*_tick", "tick number (-1 or null: none)"), ("*_ticks", "ticks"),
     ("run.tick", "s (the tick period)"),
     ("run.simulated_time", "s"), ("run.wall_time", "s"), ("run.nodes.*.wall_time", "s"),
+    ("run.first_tick_time", "s since the Unix epoch (the host's first PlantSample)"),
     ("run.realtime_factor", "simulated s per wall-clock s"),
     ("run.ticks", "ticks"), ("run.ticks_planned", "ticks"), ("run.nodes.*.ticks", "ticks"),
     ("run.nodes.*", "count"),

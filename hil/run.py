@@ -248,7 +248,7 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple:
     error = failure = None
     stats = None
     wall = None  # [s] the run's wall time
-    wall0 = time.perf_counter()
+    wall0, started_at = time.perf_counter(), time.time()
     try:
         # the host is off the lock-step's critical path: it sleeps instead of spinning,
         # leaving both cores to the plant and firmware nodes, and hears only the frames it
@@ -287,7 +287,7 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple:
             options.progress(done, ticks, wall)
 
         live.start()
-        wall0 = time.perf_counter()
+        wall0, started_at = time.perf_counter(), time.time()
         # done once every node has left its complete recordings (ROLE.stats.json comes
         # last): the wall time counts the run, not the interpreters' exit
         stats = host_loop(bus, host, ticks, own, watch=watch,
@@ -346,6 +346,8 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple:
     result, facts = collect(scenario, parts, signals, live, error, wall, spec, stats,
                             options.realtime, failure)
     facts["run"].update(facts_end)
+    if stats is not None and stats.first_tick_wall is not None:  # [s] Unix time
+        facts["run"]["first_tick_time"] = started_at + stats.first_tick_wall
     return result, facts
 
 

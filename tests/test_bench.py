@@ -174,6 +174,9 @@ def test_checks_and_table_cover_every_target(monkeypatch):
         "realtime": {"simulated_s": 10.0, "ticks": 100000, "missed_deadlines": 200,
                      "missed_fraction": 0.002},
         "first_tick": {"warm_s": 2.0, "cold_s": 30.0},
+        "whole_run": {"scenario": "srm-loria", "duration_s": 10.0, "beyond_s": 3.1, "start_s": 2.0,
+                      "end_s": 1.1, "runs": [{"process_s": 5.6, "ticks_s": 2.5, "beyond_s": 3.1,
+                                              "start_s": 2.0, "end_s": 1.1}]},
         "jitter": {"seconds": 2.0, "cores": 2, "gap_us": 20.0, "stalls_per_s": 400.0,
                    "stolen_fraction": 0.025, "over_50us_per_s": 150.0, "over_100us_per_s": 90.0,
                    "p50_us": 30.0, "max_us": 500.0, "floor_one_core": 0.002,
@@ -189,6 +192,7 @@ def test_checks_and_table_cover_every_target(monkeypatch):
     assert verdict["lock-step local bus s [x]"] is True
     assert verdict["--realtime missed deadlines [fraction]"] is False   # 0.2 % > 0.1 %
     assert verdict["hil run to first tick, warm [s]"] is True
+    assert verdict["hil run start and end, beyond its ticks [s]"] is False  # 3.1 s > 2.5 s
     assert verdict["recording cost s [fraction]"] is True
     table = bench.format_table(res)
     for c in res["checks"]:
@@ -199,6 +203,16 @@ def test_checks_and_table_cover_every_target(monkeypatch):
     assert "per call; here 2.2 clock reads a tick at 12 ns: 28 ns)" in note
     assert "150 times a second for more than 50 us (90 for more than 100 us), 2.5 % of its time" in note   # the ISR timing's own share
     assert "hil run to first tick" not in note          # a met target gets no note
+    assert "3.10 s (median of 1): 2.00 s before the first tick, 1.10 s after the last" in note
+    assert ("hil run srm-loria --set scenario.duration=10, summary.png included: 3.10 s beyond its "
+            "ticks (median: start 2.00 s, end 1.10 s); runs: 5.60 s for 2.50 s of ticks") in table
+    # `hil bench --only whole_run`: the row and its target alone
+    only = {"quick": False, "only": "whole_run", "machine": {"cpus": 2, "python": "3.x"},
+            "bench_wall_s": 30.0, "whole_run": res["whole_run"],
+            "checks": bench.whole_run_checks(res["whole_run"])}
+    alone = bench.format_table(only)
+    assert alone.startswith("hil bench --only whole_run (full; 2 CPUs") and alone.count("MISSED") == 1
+    assert "3.10 s beyond its ticks" in alone
 
 
 def test_hil_bench_command_is_registered_and_refuses_bad_arguments(capsys):
@@ -230,8 +244,8 @@ def test_quick_bench_end_to_end_has_every_figure(capsys):
     assert main(["bench", "--quick", "--no-cold", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     for key in ("isr", "plant", "batch", "targets_batch", "recording", "bus", "socketcan",
-                "breakdown", "realtime", "jitter", "first_tick", "memory", "sweep", "checks",
-                "closing_note"):
+                "breakdown", "realtime", "jitter", "first_tick", "whole_run", "memory", "sweep",
+                "checks", "closing_note"):
         assert key in out, key
     sweep = out["sweep"]
     assert sweep["cluster"]["points"] == sweep["one_worker"]["points"] == 4
@@ -242,7 +256,11 @@ def test_quick_bench_end_to_end_has_every_figure(capsys):
     assert ceiling["speedup"] == pytest.approx(
         ceiling["two_processes_points_per_s"] / ceiling["one_process_points_per_s"])
     assert {c["target"] for c in out["checks"]} >= {
-        "--realtime missed deadlines [fraction]", "hil run to first tick, warm [s]"}
+        "--realtime missed deadlines [fraction]", "hil run to first tick, warm [s]",
+        "hil run start and end, beyond its ticks [s]"}
+    whole = out["whole_run"]["runs"][0]  # a whole run: its process outlasts its ticks and first tick
+    assert 0.0 < whole["start_s"] < whole["process_s"] and whole["end_s"] > 0.0
+    assert whole["ticks_s"] + whole["start_s"] + whole["end_s"] == pytest.approx(whole["process_s"])
     assert all(set(out["breakdown"][r]) >= set(bench.BREAKDOWN_STAGES) for r in ("plant", "firmware"))
 
 
@@ -256,7 +274,8 @@ def test_the_sweep_row_is_checked_printed_and_explained():
            "targets_batch": {f"{n}/{m}": {"realtime_factor": 1e3} for n in bench.TARGET_SCENARIOS
                              for m in bench.MODELS},
            "bus": {}, "realtime": {"missed_fraction": 0.0},
-           "first_tick": {"warm_s": 1.0}, "memory": {"node_growth_mb": 0.0}, "recording": {}}
+           "first_tick": {"warm_s": 1.0}, "memory": {"node_growth_mb": 0.0}, "recording": {},
+           "whole_run": {"beyond_s": 2.0}}
     verdict = {c["target"]: c for c in bench.checks(res)}
     assert verdict["sweep speed-up, local cluster vs one worker [x]"]["met"] is False  # 1.67 < 1.8
     assert verdict["sweep per-point overhead, one worker [fraction]"]["met"] is False  # 10 % > 5 %

@@ -13,14 +13,14 @@ def add_parser(sub) -> None:
     p.add_argument("--no-cold", action="store_true",
                    help="skip the cold-cache start-up (it recompiles everything: about a minute)")
     p.add_argument("--out", default=None, help="also write the JSON to this file")
-    p.add_argument("--only", choices=("sweep",), default=None,
+    p.add_argument("--only", choices=("sweep", "whole_run"), default=None,
                    help="one row and its targets: 'sweep' (hil sweep on the local Dask cluster "
-                        "against one worker)")
+                        "against one worker), 'whole_run' (a 10 s hil run, start to end)")
     p.set_defaults(func=handle)
 
 
 def handle(args) -> int:
-    from hil.bench import closing_note, format_table, run_bench, run_sweep_bench
+    from hil.bench import closing_note, format_table, run_bench, run_only
     from hil.commands import writable_file
     from hil.errors import NodeError, ScenarioError
 
@@ -32,7 +32,7 @@ def handle(args) -> int:
 
     try:
         results = (run_bench(quick=args.quick, cold=not args.no_cold, say=say) if args.only is None
-                   else run_sweep_bench(quick=args.quick, say=say))
+                   else run_only(args.only, quick=args.quick, say=say))
     except RuntimeError as exc:  # a run inside the bench failed: name it, no traceback
         raise NodeError(f"a benchmark run failed: {exc}") from None
     results["closing_note"] = closing_note(results)
