@@ -166,6 +166,26 @@ def test_stale_socket_of_killed_process_is_removed_by_a_sender():
         assert [receiver.recv(1.0).data[0] for _ in range(4)] == [0, 1, 2, 3]  # nobody else lost anything
 
 
+def test_a_dead_peer_refused_once_elsewhere_is_dropped_by_the_next_send():
+    """A compiled loop's send to a killed peer is refused (ECONNREFUSED) and finished in
+    Python (LocalBus.send_rest): the kernel has disconnected that socket from the dead
+    peer, and the bus's send on it meets ENOTCONN, which is the same dead peer."""
+    channel = new_channel_name("stale")
+    with can.Bus(interface="hil_local", channel=channel) as sender, \
+            can.Bus(interface="hil_local", channel=channel) as receiver:
+        proc, path = start_sleeper(channel)
+        sender.send(can.Message(arbitration_id=1, data=b"\x00"))  # picks up the sleeper
+        kill(proc)
+        [sock] = [s for name, s in sender._peers if name in os.path.basename(path)]
+        datagram = sender._pack(can.Message(arbitration_id=1, data=b"\x01"))
+        with pytest.raises(ConnectionRefusedError):
+            sock.send(datagram)  # the compiled loop's send
+        sender.send_rest(datagram, 1, 0, timeout=1.0)  # its end, in Python
+        sender.send(can.Message(arbitration_id=1, data=b"\x02"), timeout=1.0)
+        assert not os.path.exists(path)
+        assert [receiver.recv(1.0).data[0] for _ in range(3)] == [0, 1, 2]
+
+
 def test_stale_socket_of_killed_process_is_removed_when_a_node_joins():
     channel = new_channel_name("stale")
     proc, path = start_sleeper(channel)

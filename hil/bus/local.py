@@ -56,8 +56,10 @@ to it (holding the lock meanwhile only with ``total_order``). The fan-out serves
 this one last heard from: in a request/answer exchange that is the node waiting for the
 frame, so the other receivers' sends (a recording host) are off its critical path. Linux blocks a datagram
 sender while the receiver's queue is full (net.unix.max_dgram_qlen); we wait on
-poll(POLLOUT) of the connected socket. A peer whose process has died gives ECONNREFUSED:
-its socket file is removed (also when found during a re-scan).
+poll(POLLOUT) of the connected socket. A peer whose process has died gives ECONNREFUSED,
+and a send on that socket after it ENOTCONN (the kernel disconnects it from the dead
+peer: a compiled loop's refused send, finished in Python): its socket file is removed
+(also when found during a re-scan).
 
 Datagram: a 16-byte header (magic "HC", version, 0, sender token u32, timestamp f64 [s],
 the sender's time.time()) then SocketCAN's 72-byte ``struct canfd_frame``
@@ -71,6 +73,7 @@ Directory: ``base_dir`` argument, else $HIL_CAN_DIR, else $XDG_RUNTIME_DIR/hil-c
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import mmap
@@ -338,6 +341,13 @@ def _accepts(filters: tuple, raw_id: int) -> bool:
         if (can_id ^ arbitration_id) & can_mask == 0:
             return True
     return False
+
+
+def _dead_peer(error: OSError) -> bool:
+    """Whether a send's error says its peer's process is gone: refused or reset, a broken
+    pipe, or ENOTCONN (sent again on a socket the kernel disconnected from the dead peer)."""
+    return isinstance(error, (ConnectionRefusedError, ConnectionResetError, BrokenPipeError)) \
+        or error.errno == errno.ENOTCONN
 
 
 class LocalBus(BusABC):
@@ -650,7 +660,9 @@ class LocalBus(BusABC):
                 sock.send(datagram, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 self._send_blocking(name, sock, datagram, deadline, timeout)
-            except (ConnectionRefusedError, ConnectionResetError, BrokenPipeError):
+            except OSError as error:
+                if not _dead_peer(error):
+                    raise
                 self._drop_peer(name, sock, deadline)
 
     def _answer_first(self, peers: list) -> None:
@@ -751,7 +763,9 @@ class LocalBus(BusABC):
                 return
             except BlockingIOError:
                 pass
-            except (ConnectionRefusedError, ConnectionResetError, BrokenPipeError):
+            except OSError as error:
+                if not _dead_peer(error):
+                    raise
                 self._drop_peer(name, sock, deadline)
                 return
             if deadline is None:
