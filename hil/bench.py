@@ -194,14 +194,20 @@ def bench_recording(repeats: int, duration: float) -> dict:
 # ---------------------------------------------------------------------------------------
 # `hil run` in a subprocess: bus runs, first tick, memory
 
-# Runs `hil run` in this very process, and prints the peak resident memory of this
-# process (the host; each node reports its own in run.nodes.ROLE.peak_rss_mb) after it.
+# Runs `hil run` in this very process as the `hil` command does (hil.cli.command_line:
+# its exit included), and prints the peak resident memory of this process (the host; each
+# node reports its own in run.nodes.ROLE.peak_rss_mb) as it exits.
 _WRAPPER = r"""
-import json, sys
-from hil.cli import main
-rc = main(sys.argv[1:])
-from hil.nodes.node_main import peak_rss_mb
-print("BENCH " + json.dumps({"rc": rc, "host_rss_mb": peak_rss_mb()}))
+import atexit, json, sys
+from hil.cli import command_line
+
+def facts():
+    from hil.nodes.node_main import peak_rss_mb
+    print("BENCH " + json.dumps({"host_rss_mb": peak_rss_mb()}), flush=True)
+
+atexit.register(facts)
+sys.argv[0] = "hil"
+command_line()
 """
 
 
@@ -223,7 +229,7 @@ def hil_run(scenario: str, overrides, *, bus: str = "local", realtime: bool = Fa
         for line in proc.stdout.splitlines():
             if line.startswith("BENCH "):
                 facts = json.loads(line[6:])
-        if proc.returncode != 0 or facts.get("rc") != 0:
+        if proc.returncode != 0 or not facts:
             tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
             raise RuntimeError(f"hil run {scenario} failed: {tail}")
         report = json.loads((Path(out) / "report.json").read_text())
