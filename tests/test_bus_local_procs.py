@@ -7,6 +7,7 @@ as any python-can program would.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -152,13 +153,21 @@ def kill(proc):
     proc.wait()
 
 
-def test_stale_socket_of_killed_process_is_removed_by_a_sender():
+@contextlib.contextmanager
+def a_peer_killed():
+    """(sender, receiver, the socket path of a third node): the sender has sent frame 0 to
+    all three, then the third node's process was killed with SIGKILL."""
     channel = new_channel_name("stale")
     with can.Bus(interface="hil_local", channel=channel) as sender, \
             can.Bus(interface="hil_local", channel=channel) as receiver:
         proc, path = start_sleeper(channel)
         sender.send(can.Message(arbitration_id=1, data=b"\x00"))  # picks up the sleeper
         kill(proc)
+        yield sender, receiver, path
+
+
+def test_stale_socket_of_killed_process_is_removed_by_a_sender():
+    with a_peer_killed() as (sender, receiver, path):
         assert os.path.exists(path)  # SIGKILL leaves the socket file behind
         for k in range(3):
             sender.send(can.Message(arbitration_id=1, data=bytes([k + 1])), timeout=1.0)
@@ -170,12 +179,7 @@ def test_a_dead_peer_refused_once_elsewhere_is_dropped_by_the_next_send():
     """A compiled loop's send to a killed peer is refused (ECONNREFUSED) and finished in
     Python (LocalBus.send_rest): the kernel has disconnected that socket from the dead
     peer, and the bus's send on it meets ENOTCONN, which is the same dead peer."""
-    channel = new_channel_name("stale")
-    with can.Bus(interface="hil_local", channel=channel) as sender, \
-            can.Bus(interface="hil_local", channel=channel) as receiver:
-        proc, path = start_sleeper(channel)
-        sender.send(can.Message(arbitration_id=1, data=b"\x00"))  # picks up the sleeper
-        kill(proc)
+    with a_peer_killed() as (sender, receiver, path):
         [sock] = [s for name, s in sender._peers if name in os.path.basename(path)]
         datagram = sender._pack(can.Message(arbitration_id=1, data=b"\x01"))
         with pytest.raises(ConnectionRefusedError):

@@ -24,6 +24,7 @@ from hil.errors import NodeError
 from hil.node_launcher import NodeLauncher
 from hil.run import READY_TIMEOUT, _await_ready, _Node, adopt_processes, launch_processes, node_args
 from hil.scenario import load_scenario
+from run_processes import left_by
 
 PR_GET_CHILD_SUBREAPER = 37  # linux/prctl.h
 
@@ -32,20 +33,6 @@ def subreaper() -> bool:
     flag = ctypes.c_int(-1)
     assert ctypes.CDLL(None).prctl(PR_GET_CHILD_SUBREAPER, ctypes.byref(flag), 0, 0, 0) == 0
     return bool(flag.value)
-
-
-def marked_processes(pid: int) -> list[int]:
-    """Live processes started for the host `pid` (they carry HIL_PARENT_PID=pid)."""
-    mark = f"HIL_PARENT_PID={pid}".encode()
-    out = []
-    for d in Path("/proc").iterdir():
-        try:
-            if d.name.isdigit() and mark in (d / "environ").read_bytes().split(b"\0") \
-                    and (d / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
-                out.append(int(d.name))
-        except OSError:
-            continue
-    return out
 
 
 def ppid_of(pid: int) -> int:
@@ -81,7 +68,7 @@ def test_a_launched_node_is_a_child_of_ours_that_behaves_as_the_command(tmp_path
         node.stop()
     stats = json.loads((parts / "firmware.stats.json").read_text())
     assert stats["ended_by"] == "stopped by SIGTERM" and stats["ticks"] == 0
-    assert marked_processes(os.getpid()) == []
+    assert left_by(os.getpid()) == []
 
 
 def test_a_node_meets_a_bad_scenario_as_the_command_does(tmp_path, bus):
@@ -109,10 +96,7 @@ def test_an_abandoned_launch_leaves_no_process():
             proc.kill()
             assert proc.wait(10) == -signal.SIGKILL
         assert not subreaper()
-        deadline = time.monotonic() + 10
-        while marked_processes(os.getpid()) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert marked_processes(os.getpid()) == []
+        assert left_by(os.getpid(), grace=10.0) == []
         if procs:
             assert launcher.adopt(1.0) is procs
         else:
@@ -130,7 +114,4 @@ def test_hil_run_interrupted_while_its_nodes_start(tmp_path):
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
     assert stderr.strip().splitlines()[-1] == "hil run: interrupted (Ctrl-C)"
-    deadline = time.monotonic() + 5
-    while marked_processes(proc.pid) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert marked_processes(proc.pid) == []
+    assert left_by(proc.pid, grace=5.0) == []

@@ -27,6 +27,7 @@ import pytest
 from hil.errors import OutDirError
 from hil.out_dir import hold
 from hil.wire.trace import read_trace
+from run_processes import left_by
 
 # [bytes] the file-size limit, crossed within the first 0.5 s simulated. Just under 4000
 # firmware rows (16 float64, flushed 1000 at a time): the firmware's rows cross it at tick
@@ -60,25 +61,6 @@ def hil_run(tmp_path, *args, limit=None, timeout=180):
             proc.communicate()
     done = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
     return done, time.monotonic() - t0, left_by(proc.pid)
-
-
-def left_by(pid: int, grace: float = 3.0) -> list[int]:
-    """The processes of the run `pid` still alive after `grace` s (its nodes carry
-    HIL_PARENT_PID=pid, hil.stop_signals)."""
-    mark = f"HIL_PARENT_PID={pid}".encode()
-    deadline = time.monotonic() + grace
-    while True:
-        left = []
-        for d in Path("/proc").iterdir():
-            try:
-                if d.name.isdigit() and mark in (d / "environ").read_bytes().split(b"\0") \
-                        and (d / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
-                    left.append(int(d.name))
-            except OSError:
-                continue
-        if not left or time.monotonic() > deadline:
-            return left
-        time.sleep(0.2)
 
 
 @pytest.fixture(scope="module")
