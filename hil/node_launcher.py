@@ -47,12 +47,15 @@ _prestarted: list = []  # a launcher started ahead of its run (`prestart`)
 def _subreaper(on: bool) -> None:
     """Count a launcher in (on) or out; the process is the child subreaper while any is."""
     with _subreaping_lock:
-        _subreaping[0] += 1 if on else -1
-        if _subreaping[0] == (1 if on else 0):
-            if prctl(PR_SET_CHILD_SUBREAPER, 1 if on else 0) != 0 and on:
-                _subreaping[0] -= 1
-                raise NodeError("cannot start the node processes: prctl(PR_SET_CHILD_SUBREAPER) "
-                                "refused, the host could not wait for its nodes")
+        if not on:
+            _subreaping[0] -= 1
+            if _subreaping[0] == 0:
+                prctl(PR_SET_CHILD_SUBREAPER, 0)
+            return
+        if _subreaping[0] == 0 and prctl(PR_SET_CHILD_SUBREAPER, 1) != 0:
+            raise NodeError("cannot start the node processes: prctl(PR_SET_CHILD_SUBREAPER) "
+                            "refused, the host could not wait for its nodes")
+        _subreaping[0] += 1
 
 
 class AdoptedProcess:

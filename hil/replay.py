@@ -400,7 +400,8 @@ def check_firmware_node(trace: Trace, scenario, tolerances: Tolerances | None = 
                         bus: str = "local", timeout: float = 10.0) -> ReplayResult:
     """check_firmware against a separate `hil firmware` process on `bus` (lock-step)."""
     from hil.bus.transport import open_bus, resolve_bus_spec
-    from hil.run import READY_TIMEOUT, _await_ready, _Node, adopt_processes, launch_processes, node_args
+    from hil.run import (READY_TIMEOUT, _await_ready, _Node, adopt_processes, launch_processes,
+                         node_args, take_processes)
 
     if scenario.path is None:
         raise ScenarioError("closed-loop replay needs a scenario file or name for the node: give --scenario")
@@ -426,8 +427,7 @@ def check_firmware_node(trace: Trace, scenario, tolerances: Tolerances | None = 
             except subprocess.TimeoutExpired:
                 pass
         finally:
-            if launch is not None:
-                node.proc = launch.abandon().get(node.name)  # the process, if it was taken
+            take_processes(launch, [node])
             node.stop()
             the_bus.shutdown()
     return result

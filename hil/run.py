@@ -239,7 +239,7 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple:
         trace = TraceWriter(out, ts=scenario.tick, **options.trace)
         live = LiveOutputs(parts, trace, scenario, host, every=options.record_every)
     except BaseException:
-        _take_processes(launch, nodes)
+        take_processes(launch, nodes)
         for node in nodes:
             node.stop()
         release_bus_spec(concrete)
@@ -313,7 +313,7 @@ def run_on_bus(scenario, out_dir, options: RunOptions) -> tuple:
     finally:
         finish0 = time.perf_counter()
         try:
-            _take_processes(launch, nodes)  # a run that failed before it took them
+            take_processes(launch, nodes)  # a run that failed before it took them
             for node in nodes:  # SIGTERM: a node leaves its recordings, then the bus
                 node.ask_to_stop()
             for node in nodes:
@@ -368,8 +368,9 @@ def remove_parts(out_dir) -> None:
     shutil.rmtree(Path(out_dir) / PARTS, ignore_errors=True)
 
 
-def _take_processes(launch: NodeLauncher | None, nodes) -> None:
-    """The node processes of a run that ends, taken (to be stopped) if it had not yet."""
+def take_processes(launch: NodeLauncher | None, nodes) -> None:
+    """The node processes of a run (or replay) that ends, taken (to be stopped) if it had
+    not yet; the launcher stopped if it had not forked them (NodeLauncher.abandon)."""
     if launch is not None:
         procs = launch.abandon()
         for node in nodes:
